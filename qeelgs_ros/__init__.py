@@ -1,0 +1,1 @@
+"""ROS 2 node and command-line tools of qeelgs."""

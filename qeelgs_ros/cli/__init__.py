@@ -1,0 +1,1 @@
+"""The ``qeelgs`` command line: offline subcommands, ``query`` against a node, ``validate``."""

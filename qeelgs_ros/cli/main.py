@@ -1,0 +1,54 @@
+"""
+Entry point of the ``qeelgs`` command.
+
+Exit codes: 0 success (an infeasible request is an answer: ``feasible: false``),
+1 a check or a call failed, 2 bad input (one line on stderr naming the field).
+"""
+
+import argparse
+import importlib
+import sys
+
+from . import offline
+from ..engine import ModelError
+
+#: Subcommand modules beyond the offline ones, imported when present.
+_PLUGINS = ('qeelgs_ros.cli.query', 'qeelgs_ros.cli.validate')
+
+
+def build_parser():
+    """Build the argument parser with every available subcommand."""
+    parser = argparse.ArgumentParser(
+        prog='qeelgs',
+        description='Exact control energy to move the probability of a terminal halfspace event '
+                    '{w^T x(T) >= a} from p0 to p1 for a linear-Gaussian plant.')
+    parent = argparse.ArgumentParser(add_help=False)
+    subparsers = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
+    offline.register(subparsers, parent)
+    for name in _PLUGINS:
+        try:
+            module = importlib.import_module(name)
+        except ModuleNotFoundError as error:
+            if error.name != name:
+                raise
+            continue
+        module.register(subparsers, parent)
+    return parser
+
+
+def main(argv=None):
+    """Run ``qeelgs``; return the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.handler(args)
+    except ModelError as error:
+        sys.stderr.write(f'qeelgs {args.command}: error: {error}\n')
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write(f'qeelgs {args.command}: interrupted\n')
+        return 130
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,151 @@
+"""
+The quantile-energy equality and its inverse, accurate in the tails and for tiny gaps.
+
+    E_min = (Phi^-1(p1) - Phi^-1(p0))^2 / (2 R_T^2),    R_T^2 = w^T W_c^M w / w^T V w,
+
+where V is the terminal variance of ``w^T X_T`` (including ``Psi P0 Psi^T`` for a
+random initial state).  A probability is carried together with its complement
+and its quantile, each computed from whichever the caller gave, so that
+``q = 1e-12`` keeps all its digits.
+"""
+
+import math
+from typing import NamedTuple
+
+from scipy.special import ndtr, ndtri
+
+from .model import ModelError, probability
+
+#: Quantile gaps below this are recomputed from the probability difference.
+SMALL_GAP = 0.05
+_SQRT_2PI = math.sqrt(2.0 * math.pi)
+# 8-point Gauss-Legendre nodes and weights on [-1, 1].
+_GL_NODES = (-0.9602898564975363, -0.7966664774136267, -0.5255324099163290, -0.1834346424956498,
+             0.1834346424956498, 0.5255324099163290, 0.7966664774136267, 0.9602898564975363)
+_GL_WEIGHTS = (0.1012285362903763, 0.2223810344533745, 0.3137066458778873, 0.3626837833783620,
+               0.3626837833783620, 0.3137066458778873, 0.2223810344533745, 0.1012285362903763)
+
+
+class Probability(NamedTuple):
+    """
+    A probability ``p``, its complement ``q = 1 - p`` and its quantile ``z = Phi^-1(p)``.
+
+    ``exact`` names the one of the three that was given ('p', 'q' or 'z'); the
+    others are derived from it without losing relative accuracy.
+    """
+
+    p: float
+    q: float
+    z: float
+    exact: str
+
+    @classmethod
+    def from_p(cls, p, field='p'):
+        """From a probability in (0, 1)."""
+        p = probability(field, p)
+        return cls(p, 1.0 - p, float(ndtri(p)), 'p')
+
+    @classmethod
+    def from_q(cls, q, field='q'):
+        """From a complement ``q = 1 - p`` in (0, 1); exact in the upper tail."""
+        q = probability(field, q)
+        return cls(1.0 - q, q, -float(ndtri(q)), 'q')
+
+    @classmethod
+    def from_z(cls, z):
+        """From a quantile (a standardized mean): ``p = Phi(z)``, ``q = Phi(-z)``."""
+        return cls(float(ndtr(z)), float(ndtr(-z)), float(z), 'z')
+
+
+def resolve(name, p=None, q=None):
+    """
+    Return the :class:`Probability` a caller specified by ``p`` or its complement ``q``.
+
+    ``None`` or 0 means "not given"; when both are given they must agree
+    (``|p + q - 1| <= 1e-12``) and the smaller, more precise one is used.
+
+    Returns
+    -------
+    Probability or None
+        None when neither was given.
+
+    """
+    given_p = p is not None and p != 0.0
+    given_q = q is not None and q != 0.0
+    if given_p and given_q:
+        p_value = probability(name, p)
+        q_value = probability(f'q{name[1:]}' if name.startswith('p') else f'{name} complement', q)
+        if abs(p_value + q_value - 1.0) > 1e-12:
+            raise ModelError(name, f'both {name} = {p_value!r} and its complement {q_value!r} '
+                             'are given and they do not add up to 1; give one of them')
+        if p_value <= q_value:
+            return Probability.from_p(p_value, name)
+        return Probability.from_q(q_value)
+    if given_q:
+        return Probability.from_q(q, f'q{name[1:]}' if name.startswith('p') else name)
+    if given_p:
+        return Probability.from_p(p, name)
+    return None
+
+
+def _phi(z):
+    return math.exp(-0.5 * z * z) / _SQRT_2PI
+
+
+def _mass(z, h):
+    """Return ``int_z^{z+h} phi(t) dt`` by 8-point Gauss-Legendre (exact for |h| <= SMALL_GAP)."""
+    half = 0.5 * h
+    return half * math.fsum(weight * _phi(z + half * (1.0 + node))
+                            for node, weight in zip(_GL_NODES, _GL_WEIGHTS))
+
+
+def _difference(start, end):
+    """``end.p - start.p`` from the representations that carry it exactly."""
+    if start.exact == 'q' and end.exact == 'q':
+        return start.q - end.q
+    if start.exact == 'p' and end.exact == 'p':
+        return end.p - start.p
+    if min(start.p, end.p) < 0.5:
+        return end.p - start.p
+    return start.q - end.q
+
+
+def quantile_gap(start, end):
+    """
+    ``Phi^-1(end) - Phi^-1(start)`` for two :class:`Probability`, compensated for tiny gaps.
+
+    When the direct difference of quantiles is below :data:`SMALL_GAP` it is
+    cancellation-prone; then the gap h solves ``int_{z0}^{z0+h} phi = p1 - p0``
+    (Newton on a Gauss-Legendre mass), with the probability difference taken
+    from the exactly given representations.
+    """
+    gap = end.z - start.z
+    if abs(gap) >= SMALL_GAP or gap == 0.0:
+        return gap
+    delta = _difference(start, end)
+    if delta == 0.0:
+        return 0.0
+    density = _phi(start.z)
+    if density < 1e-290:
+        return gap
+    h = delta / density
+    for _ in range(6):
+        step = (_mass(start.z, h) - delta) / _phi(start.z + h)
+        h -= step
+        if abs(step) <= 1e-17 * abs(h):
+            break
+    return h
+
+
+def min_energy(gap, r2):
+    """``E_min = gap^2 / (2 R^2)``; ``inf`` when ``R^2 == 0`` and the gap is nonzero."""
+    if gap == 0.0:
+        return 0.0
+    if r2 <= 0.0:
+        return math.inf
+    return 0.5 * gap * gap / r2
+
+
+def quantile_reach(energy, r2):
+    """Largest quantile shift ``sqrt(2 E R^2)`` an energy budget E buys."""
+    return math.sqrt(2.0 * energy * r2)

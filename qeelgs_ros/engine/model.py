@@ -1,0 +1,366 @@
+"""
+The linear-Gaussian plant, its terminal event and every check of user input.
+
+The plant is the Ito SDE on ``[0, T]``
+
+    dX = A X dt + B u dt + Sigma^{1/2} dW,    X_0 ~ N(x0, P0),
+
+with the effort ``E(u) = 1/2 int u^T M u dt`` where ``M = B^T Sigma^{-1} B``
+(or a user-given SPD weight ``R``), and the terminal halfspace event
+``{w^T X_T >= threshold}``.
+
+All validation of user input lives here so that the command line, the ROS
+node and the library raise the same :class:`ModelError` with the same words.
+"""
+
+from dataclasses import dataclass
+import math
+from typing import Optional
+
+import numpy as np
+
+#: Relative tolerance for the symmetry of Sigma, R and P0.
+SYMMETRY_RTOL = 1e-10
+#: Relative tolerance with which ``horizon / sample_time`` must be an integer.
+STEP_RTOL = 1e-9
+#: Relative eigenvalue tolerance below which P0 counts as PSD (-tol * ||P0||).
+PSD_RTOL = 1e-12
+#: Largest state dimension accepted (dense O(n^3) algebra beyond is impractical).
+MAX_STATE_DIM = 2000
+#: Largest number of ZOH steps ``horizon / sample_time`` accepted.
+MAX_STEPS = 10_000_000
+
+
+class ModelError(ValueError):
+    """Invalid user input; the message names the field and the reason."""
+
+    def __init__(self, field, reason):
+        self.field = field
+        self.reason = reason
+        super().__init__(f'{field}: {reason}' if field else reason)
+
+
+def _readonly(array):
+    array = np.array(array, dtype=float)
+    array.setflags(write=False)
+    return array
+
+
+def as_vector(field, values, length=None, allow_empty=False):
+    """
+    Return ``values`` as a finite float vector, or raise :class:`ModelError`.
+
+    Parameters
+    ----------
+    field : str
+        Name used in the error message.
+    values : array_like
+        Numbers (a scalar is refused; ``bool`` entries are refused).
+    length : int, optional
+        Required length.
+    allow_empty : bool
+        Whether an empty vector is acceptable.
+
+    Returns
+    -------
+    numpy.ndarray, shape (length,)
+
+    """
+    if isinstance(values, (str, bytes)):
+        raise ModelError(field, f'expected a list of numbers, got the text {values!r}')
+    try:
+        array = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        raise ModelError(field, 'expected a list of numbers') from None
+    if array.ndim != 1:
+        if array.ndim == 2 and 1 in array.shape:
+            array = array.ravel()
+        else:
+            raise ModelError(field, f'expected a flat list of numbers, got shape {array.shape}')
+    if array.size == 0:
+        if allow_empty:
+            return array
+        raise ModelError(field, 'must not be empty')
+    if length is not None and array.size != length:
+        raise ModelError(field, f'expected {length} numbers, got {array.size}')
+    if not np.isfinite(array).all():
+        bad = int(np.flatnonzero(~np.isfinite(array))[0])
+        raise ModelError(field, f'entry {bad} is {array[bad]!r}; every entry must be finite')
+    return array
+
+
+def as_matrix(field, values, rows, cols):
+    """Return ``values`` (flat row-major or nested) as a finite ``rows x cols`` matrix."""
+    try:
+        array = np.asarray(values, dtype=float)
+    except (TypeError, ValueError):
+        raise ModelError(field, 'expected a list of numbers') from None
+    if array.ndim == 2:
+        if array.shape != (rows, cols):
+            raise ModelError(
+                field, f'expected a {rows}x{cols} matrix, got {array.shape[0]}x{array.shape[1]}')
+        flat = array.ravel()
+    else:
+        flat = array.ravel() if array.ndim <= 1 else None
+        if flat is None:
+            raise ModelError(field, f'expected a flat row-major list, got shape {array.shape}')
+        if flat.size != rows * cols:
+            raise ModelError(field, f'expected {rows * cols} numbers ({rows}x{cols}, row-major), '
+                             f'got {flat.size}')
+    as_vector(field, flat)
+    return flat.reshape(rows, cols).astype(float, copy=True)
+
+
+def as_scalar(field, value, positive=False, allow_zero=True):
+    """Return ``value`` as a finite float, or raise :class:`ModelError`."""
+    if isinstance(value, bool) or value is None:
+        raise ModelError(field, f'expected a number, got {value!r}')
+    try:
+        number = float(value)
+    except (TypeError, ValueError):
+        raise ModelError(field, f'expected a number, got {value!r}') from None
+    if not math.isfinite(number):
+        raise ModelError(field, f'must be finite, got {number!r}')
+    if positive and not (number > 0 or (allow_zero and number == 0)):
+        raise ModelError(field, f'must be > 0, got {number!r}')
+    return number
+
+
+def symmetric(field, matrix):
+    """Check symmetry to :data:`SYMMETRY_RTOL` and return the symmetrized matrix."""
+    scale = max(float(np.abs(matrix).max()), np.finfo(float).tiny)
+    asym = float(np.abs(matrix - matrix.T).max())
+    if asym > SYMMETRY_RTOL * scale:
+        raise ModelError(field, f'must be symmetric (max |X - X^T| = {asym:.3g})')
+    return 0.5 * (matrix + matrix.T)
+
+
+def positive_definite(field, matrix):
+    """Check that a symmetric matrix is positive definite (Cholesky succeeds)."""
+    matrix = symmetric(field, matrix)
+    try:
+        np.linalg.cholesky(matrix)
+    except np.linalg.LinAlgError:
+        smallest = float(np.linalg.eigvalsh(matrix)[0])
+        raise ModelError(
+            field, f'must be positive definite (smallest eigenvalue {smallest:.3g})') from None
+    return matrix
+
+
+def positive_semidefinite(field, matrix):
+    """Check that a symmetric matrix is positive semidefinite to :data:`PSD_RTOL`."""
+    matrix = symmetric(field, matrix)
+    eigenvalues = np.linalg.eigvalsh(matrix)
+    if eigenvalues[0] < -PSD_RTOL * max(abs(eigenvalues[-1]), np.finfo(float).tiny):
+        raise ModelError(
+            field, f'must be positive semidefinite (smallest eigenvalue {eigenvalues[0]:.3g})')
+    return matrix
+
+
+def direction(field, w, n):
+    """Return the event normal ``w`` as a nonzero finite vector of length ``n``."""
+    w = as_vector(field, w, length=n)
+    if not w.any():
+        raise ModelError(field, 'must not be the zero vector')
+    return w
+
+
+def probability(field, value):
+    """Check ``0 < value < 1`` for a probability or a complement."""
+    value = as_scalar(field, value)
+    if not 0.0 < value < 1.0:
+        raise ModelError(field, f'must lie strictly between 0 and 1, got {value!r}')
+    return value
+
+
+def steps_for(horizon, sample_time, field='sample_time'):
+    """Return ``N = horizon / sample_time`` when it is an integer to :data:`STEP_RTOL`."""
+    ratio = horizon / sample_time
+    steps = int(round(ratio))
+    if steps < 1 or abs(steps * sample_time - horizon) > STEP_RTOL * horizon:
+        raise ModelError(
+            field,
+            f'horizon {horizon!r} is not an integer multiple of sample_time {sample_time!r} '
+            f'(ratio {ratio!r})')
+    if steps > MAX_STEPS:
+        raise ModelError(
+            field, f'horizon / sample_time = {steps} steps exceeds the limit of {MAX_STEPS}')
+    return steps
+
+
+@dataclass(frozen=True, eq=False)
+class Model:
+    """
+    A validated plant, event and initial state; immutable.
+
+    Build it with :meth:`Model.create`, which checks every field.
+
+    Attributes
+    ----------
+    A : ndarray, shape (n, n)
+        Drift matrix [1/s].
+    B : ndarray, shape (n, m)
+        Input matrix.
+    Sigma : ndarray, shape (n, n)
+        Diffusion covariance rate, SPD [x^2/s].
+    R : ndarray, shape (m, m) or None
+        Effort weight replacing ``M = B^T Sigma^-1 B`` when given (SPD).
+    horizon : float
+        Terminal time T > 0 [s].
+    w : ndarray, shape (n,)
+        Event normal (nonzero).
+    threshold : float
+        Event level a in ``{w^T X_T >= a}``.
+    x0 : ndarray, shape (n,)
+        Initial mean.
+    P0 : ndarray, shape (n, n) or None
+        Initial covariance (PSD), independent of the noise.
+    sample_time : float or None
+        ZOH sample time dt; ``horizon / dt`` is an integer.
+
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    Sigma: np.ndarray
+    R: Optional[np.ndarray]
+    horizon: float
+    w: np.ndarray
+    threshold: float
+    x0: np.ndarray
+    P0: Optional[np.ndarray]
+    sample_time: Optional[float]
+
+    @property
+    def state_dim(self):
+        """Return the state dimension n."""
+        return self.A.shape[0]
+
+    @property
+    def input_dim(self):
+        """Return the input dimension m."""
+        return self.B.shape[1]
+
+    @property
+    def steps(self):
+        """Return the number of ZOH steps, or None without a sample time."""
+        return None if self.sample_time is None else steps_for(self.horizon, self.sample_time)
+
+    @classmethod
+    def create(cls, A, B, Sigma, horizon, w, threshold=0.0, x0=None, P0=None, R=None,
+               sample_time=None, state_dim=None):
+        """
+        Validate every field and return a :class:`Model`.
+
+        Matrices may be nested lists or flat row-major lists (then ``state_dim``,
+        or a square ``A``, fixes n, and ``len(B) / n`` gives m).  Empty ``R``,
+        ``P0`` and ``x0`` and a zero ``sample_time`` mean "not given".
+
+        Raises
+        ------
+        ModelError
+            For the first invalid field, naming it and the reason.
+
+        """
+        n = cls._state_dim(A, state_dim)
+        A = as_matrix('system.A', A, n, n)
+        B_flat = np.asarray(B, dtype=float) if not isinstance(B, str) else None
+        if B_flat is None:
+            raise ModelError('system.B', 'expected a list of numbers')
+        if B_flat.ndim == 2:
+            m = B_flat.shape[1]
+        else:
+            if B_flat.size == 0 or B_flat.size % n:
+                raise ModelError('system.B',
+                                 f'expected n*m numbers with n = {n}, got {B_flat.size}')
+            m = B_flat.size // n
+        B = as_matrix('system.B', B, n, m)
+        Sigma = positive_definite('system.Sigma', as_matrix('system.Sigma', Sigma, n, n))
+        if R is not None and np.size(R) > 0:
+            R = positive_definite('system.R', as_matrix('system.R', R, m, m))
+        else:
+            R = None
+        horizon = as_scalar('horizon', horizon, positive=True, allow_zero=False)
+        w = direction('event.w', w, n)
+        threshold = as_scalar('event.threshold', threshold)
+        if x0 is None or np.size(x0) == 0:
+            x0 = np.zeros(n)
+        else:
+            x0 = as_vector('initial_state.x0', x0, length=n)
+        if P0 is not None and np.size(P0) > 0:
+            P0 = positive_semidefinite('initial_state.P0', as_matrix('initial_state.P0', P0, n, n))
+        else:
+            P0 = None
+        if sample_time is not None:
+            sample_time = as_scalar('sample_time', sample_time, positive=True)
+            if sample_time == 0.0:
+                sample_time = None
+            else:
+                steps_for(horizon, sample_time)
+        return cls(A=_readonly(A), B=_readonly(B), Sigma=_readonly(Sigma),
+                   R=None if R is None else _readonly(R), horizon=horizon, w=_readonly(w),
+                   threshold=threshold, x0=_readonly(x0),
+                   P0=None if P0 is None else _readonly(P0), sample_time=sample_time)
+
+    @staticmethod
+    def _state_dim(A, state_dim):
+        if state_dim is not None:
+            if isinstance(state_dim, bool) or not float(state_dim).is_integer() or state_dim < 1:
+                raise ModelError('system.state_dim',
+                                 f'must be a positive integer, got {state_dim!r}')
+            n = int(state_dim)
+        else:
+            try:
+                shape = np.shape(A)
+            except ValueError:
+                raise ModelError('system.A', 'expected a square matrix') from None
+            if len(shape) == 2:
+                n = shape[0]
+            else:
+                size = int(np.size(A))
+                n = math.isqrt(size)
+                if n * n != size or n == 0:
+                    raise ModelError('system.A', f'{size} numbers do not form a square matrix')
+        if n > MAX_STATE_DIM:
+            raise ModelError('system.state_dim', f'{n} exceeds the limit of {MAX_STATE_DIM}')
+        return n
+
+    def replace(self, **changes):
+        """Return a validated copy with some fields changed (same keywords as :meth:`create`)."""
+        fields = {'A': self.A, 'B': self.B, 'Sigma': self.Sigma, 'R': self.R,
+                  'horizon': self.horizon, 'w': self.w, 'threshold': self.threshold,
+                  'x0': self.x0, 'P0': self.P0, 'sample_time': self.sample_time}
+        fields.update(changes)
+        return Model.create(**fields)
+
+    def same_plant(self, other):
+        """Whether ``other`` has the same A, B, Sigma and R (so the same Gramians)."""
+        def same(x, y):
+            if x is None or y is None:
+                return x is None and y is None
+            return x.shape == y.shape and np.array_equal(x, y)
+        return (same(self.A, other.A) and same(self.B, other.B)
+                and same(self.Sigma, other.Sigma) and same(self.R, other.R))
+
+
+def request_direction(model, w):
+    """Return the request's ``w``, or the model's when ``w`` is None or empty."""
+    if w is None or len(w) == 0:
+        return model.w
+    return direction('w', w, model.state_dim)
+
+
+def request_horizon(model, horizon):
+    """Return the request's horizon, or the model's when it is None or 0."""
+    if horizon is None:
+        return model.horizon
+    horizon = as_scalar('horizon', horizon, positive=True)
+    return model.horizon if horizon == 0.0 else horizon
+
+
+def request_sample_time(model, sample_time):
+    """Return the request's sample time, or the model's when it is None or 0."""
+    if sample_time is None:
+        return model.sample_time
+    sample_time = as_scalar('sample_time', sample_time, positive=True)
+    return model.sample_time if sample_time == 0.0 else sample_time

@@ -1,0 +1,128 @@
+"""Plain result records returned by the solver; no ROS types, no formatting."""
+
+from dataclasses import asdict, dataclass, field
+import math
+from typing import List, Optional
+
+import numpy as np
+
+
+def _plain(value):
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, (list, tuple)):
+        return [_plain(x) for x in value]
+    if hasattr(value, 'tolist'):
+        return _plain(value.tolist())
+    return value
+
+
+class Record:
+    """Mixin: ``to_dict()`` with JSON-safe values (infinite -> None)."""
+
+    def to_dict(self):
+        """Return the fields as a dict of plain Python values; non-finite numbers become None."""
+        return {key: _plain(value) for key, value in asdict(self).items()}
+
+
+@dataclass(frozen=True)
+class SnrResult(Record):
+    """
+    Controllability-to-noise ratio ``R_T^2 = w^T W_c w / w^T V w`` of one direction.
+
+    ``w_v_w`` is the full terminal variance of ``w^T X_T`` (``V_T`` plus
+    ``Psi P0 Psi^T`` for a random initial state).  With a sample time the
+    ``*_zoh`` and ``*_discrete`` ratios of the sampled metrics are given too.
+    """
+
+    r2: float
+    w_wc_w: float
+    w_v_w: float
+    reachable: bool
+    horizon: float
+    sample_time: Optional[float] = None
+    r2_zoh: Optional[float] = None
+    r2_discrete: Optional[float] = None
+    reason: str = ''
+
+
+@dataclass(frozen=True)
+class EnergyResult(Record):
+    """
+    Minimal energy that moves ``P(w^T X_T >= threshold)`` from p0 to p1.
+
+    ``e_min = z_gap^2 / (2 r2)``; ``beta`` is the matched-filter gain and
+    ``shift = z_gap sqrt(w_v_w)`` the terminal mean shift.  Probabilities come
+    with their complements (``q = 1 - p``) for the tails.  Not ``feasible``:
+    the direction is unreachable, ``e_min`` is infinite and ``reason`` says why.
+    """
+
+    feasible: bool
+    e_min: float
+    r2: float
+    p0: float
+    q0: float
+    p1: float
+    q1: float
+    z_gap: float
+    beta: float
+    shift: float
+    w_wc_w: float
+    w_v_w: float
+    horizon: float
+    sample_time: Optional[float] = None
+    steps: Optional[int] = None
+    e_min_zoh: Optional[float] = None
+    e_min_discrete: Optional[float] = None
+    reason: str = ''
+
+
+@dataclass(frozen=True)
+class ProbabilityResult(Record):
+    """
+    Highest and lowest event probability reachable with an energy budget.
+
+    ``p1_max = Phi(z0 + sqrt(2 E r2))`` and ``p1_min = Phi(z0 - sqrt(2 E r2))``,
+    with complements ``q1_max``, ``q1_min``.
+    """
+
+    energy: float
+    p1_max: float
+    q1_max: float
+    p1_min: float
+    q1_min: float
+    p0: float
+    q0: float
+    r2: float
+    z_shift: float
+    reachable: bool
+    horizon: float
+
+
+@dataclass(frozen=True)
+class PlanResult(Record):
+    """
+    An optimal ZOH command sequence and its bookkeeping.
+
+    ``u`` is ``steps x input_dim`` (row k holds on ``[k dt, (k + 1) dt)``);
+    ``energy`` and ``shift`` are summed from ``u`` itself, ``e_min`` is the
+    closed form of the same metric.
+    """
+
+    mode: str
+    sample_time: float
+    steps: int
+    input_dim: int
+    u: np.ndarray = field(repr=False)
+    energy: float
+    e_min: float
+    shift: float
+    target_shift: float
+    p0: float
+    q0: float
+    p1: float
+    q1: float
+    r2: float
+    horizon: float
+    w: List[float]
+    threshold: float

@@ -1,0 +1,375 @@
+"""
+The solver: one model, its Gramians cached per (horizon, sample time), O(n^2) queries.
+
+Every answer of the command line and of the ROS node comes from a
+:class:`Solver` method, so offline and online numbers are the same.
+"""
+
+from collections import OrderedDict
+from dataclasses import dataclass
+import math
+import threading
+from typing import Optional
+
+import numpy as np
+
+from .control import ContinuousControl, effort_factor, EffortFactor, zoh_sequence
+from .discretize import Discretization, discretize_zoh
+from .equality import min_energy, Probability, quantile_gap, quantile_reach, resolve
+from .gramians import discrete_gramians, gramians
+from .model import (as_scalar, Model, ModelError, request_direction, request_horizon,
+                    request_sample_time, steps_for)
+from .results import EnergyResult, PlanResult, ProbabilityResult, SnrResult
+
+#: ``w`` counts as reachable when ``w^T W w > REACH_RTOL * lambda_max(W) * |w|^2``.
+REACH_RTOL = 1e-10
+#: Plan modes: the energy metric the ZOH sequence minimizes.
+MODES = ('zoh', 'discrete')
+
+
+@dataclass(frozen=True)
+class HorizonGramians:
+    """Continuous quantities on ``[0, T]``: ``e^{A T}``, ``V_T``, ``W_c``, ``lambda_max(W_c)``."""
+
+    horizon: float
+    transition: np.ndarray
+    V: np.ndarray
+    W: np.ndarray
+    W_max: float
+
+
+@dataclass(frozen=True)
+class SampledGramians:
+    """
+    Sampled-data quantities for (T, dt): the chain, both metrics' Gramians and gains.
+
+    ``W_zoh`` belongs to the continuous energy of ZOH inputs (``Q = B_d M^+ B_d^T / dt``),
+    ``W_discrete`` to the chain's KL (``Q = B_d M_d^+ B_d^T``); ``V_N`` equals ``V_T``.
+    """
+
+    steps: int
+    chain: Discretization
+    chain_effort: EffortFactor
+    gain_zoh: np.ndarray
+    V_N: np.ndarray
+    W_zoh: np.ndarray
+    W_discrete: np.ndarray
+    W_zoh_max: float
+    W_discrete_max: float
+
+
+def _largest_eigenvalue(matrix):
+    return float(np.linalg.eigvalsh(matrix)[-1]) if matrix.size else 0.0
+
+
+class GramianCache:
+    """
+    Gramians of one plant (A, B, Sigma, R), computed once per horizon and sample time.
+
+    Thread-safe; keeps the ``size`` most recently used entries of each kind.
+    """
+
+    def __init__(self, model, size=32):
+        self.plant = model
+        self.A = model.A
+        self.B = model.B
+        self.Sigma = model.Sigma
+        self.effort = effort_factor(model.B, model.Sigma, model.R)
+        self._size = size
+        self._lock = threading.Lock()
+        self._horizons = OrderedDict()
+        self._sampled = OrderedDict()
+
+    def _lookup(self, table, key, build):
+        with self._lock:
+            entry = table.get(key)
+            if entry is None:
+                entry = build()
+                table[key] = entry
+                if len(table) > self._size:
+                    table.popitem(last=False)
+            else:
+                table.move_to_end(key)
+            return entry
+
+    def horizon(self, horizon):
+        """:class:`HorizonGramians` for T (computed on first use)."""
+        return self._lookup(self._horizons, horizon, lambda: self._build_horizon(horizon))
+
+    def sampled(self, horizon, sample_time):
+        """:class:`SampledGramians` for (T, dt) (computed on first use)."""
+        return self._lookup(self._sampled, (horizon, sample_time),
+                            lambda: self._build_sampled(horizon, sample_time))
+
+    def _build_horizon(self, horizon):
+        transition, (V, W) = gramians(self.A, [self.Sigma, self.effort.gram_weight], horizon)
+        if not (np.isfinite(V).all() and np.isfinite(W).all() and np.isfinite(transition).all()):
+            raise ModelError('horizon', f'the Gramians overflow on [0, {horizon!r}] '
+                             '(e^{A T} exceeds the floating-point range)')
+        return HorizonGramians(horizon=horizon, transition=transition, V=V, W=W,
+                               W_max=_largest_eigenvalue(W))
+
+    def _build_sampled(self, horizon, sample_time):
+        steps = steps_for(horizon, sample_time)
+        chain = discretize_zoh(self.A, self.B, self.Sigma, sample_time)
+        chain_effort = effort_factor(chain.B_d, chain.Sigma_d, field='sample_time (Sigma_d)')
+        gain_zoh = self.effort.pinv @ chain.B_d.T / sample_time
+        q_zoh = chain.B_d @ gain_zoh
+        _, (V_N, W_zoh, W_discrete) = discrete_gramians(
+            chain.A_d, [chain.Sigma_d, 0.5 * (q_zoh + q_zoh.T), chain_effort.gram_weight], steps)
+        if not all(np.isfinite(x).all() for x in (V_N, W_zoh, W_discrete)):
+            raise ModelError('sample_time', 'the sampled Gramians overflow')
+        return SampledGramians(steps=steps, chain=chain, chain_effort=chain_effort,
+                               gain_zoh=gain_zoh,
+                               V_N=V_N, W_zoh=W_zoh, W_discrete=W_discrete,
+                               W_zoh_max=_largest_eigenvalue(W_zoh),
+                               W_discrete_max=_largest_eigenvalue(W_discrete))
+
+
+@dataclass(frozen=True)
+class _Terminal:
+    """Statistics of ``w^T X_T`` for one query."""
+
+    w: np.ndarray
+    horizon: float
+    gramians: HorizonGramians
+    w_v_w: float
+    w_wc_w: float
+    z0: float
+    reachable: bool
+
+
+def _reachable(w_gram_w, largest, w):
+    return w_gram_w > REACH_RTOL * largest * float(w @ w) and w_gram_w > 0.0
+
+
+class Solver:
+    """
+    Answers the design questions for one :class:`Model`.
+
+    Parameters
+    ----------
+    model : Model
+    cache : GramianCache, optional
+        Reused when the plant is the same (a new x0, w or threshold costs nothing).
+
+    """
+
+    def __init__(self, model, cache=None):
+        if cache is None or not model.same_plant(cache.plant):
+            cache = GramianCache(model)
+        self.model = model
+        self.cache = cache
+
+    def with_model(self, model):
+        """Return a solver for ``model``, keeping these Gramians when the plant is unchanged."""
+        return Solver(model, self.cache)
+
+    def warm(self):
+        """Compute the configured horizon's (and sample time's) Gramians now; return self."""
+        self.cache.horizon(self.model.horizon)
+        if self.model.sample_time is not None:
+            self.cache.sampled(self.model.horizon, self.model.sample_time)
+        return self
+
+    # -- queries -------------------------------------------------------------------------
+
+    def _terminal(self, w, horizon):
+        model = self.model
+        w = request_direction(model, w)
+        horizon = request_horizon(model, horizon)
+        grams = self.cache.horizon(horizon)
+        w_wc_w = float(w @ grams.W @ w)
+        w_v_w = float(w @ grams.V @ w)
+        costate = grams.transition.T @ w
+        if model.P0 is not None:
+            w_v_w += float(costate @ model.P0 @ costate)
+        z0 = (float(costate @ model.x0) - model.threshold) / math.sqrt(w_v_w)
+        return _Terminal(w=w, horizon=horizon, gramians=grams, w_v_w=w_v_w, w_wc_w=w_wc_w, z0=z0,
+                         reachable=_reachable(w_wc_w, grams.W_max, w))
+
+    def _sampled(self, horizon, sample_time, field='horizon'):
+        try:
+            return self.cache.sampled(horizon, sample_time)
+        except ModelError as error:
+            if error.field == 'sample_time':
+                raise ModelError(field, error.reason) from None
+            raise
+
+    def _baseline(self, terminal, p0, q0):
+        return resolve('p0', p0, q0) or Probability.from_z(terminal.z0)
+
+    def snr(self, w=None, horizon=None):
+        """Controllability-to-noise ratio ``R_T^2(w)``; see :class:`SnrResult`."""
+        terminal = self._terminal(w, horizon)
+        dt = self.model.sample_time
+        r2_zoh = r2_discrete = None
+        if dt is not None:
+            sampled = self._sampled(terminal.horizon, dt)
+            r2_zoh = float(terminal.w @ sampled.W_zoh @ terminal.w) / terminal.w_v_w
+            r2_discrete = float(terminal.w @ sampled.W_discrete @ terminal.w) / terminal.w_v_w
+        return SnrResult(r2=terminal.w_wc_w / terminal.w_v_w if terminal.reachable else 0.0,
+                         w_wc_w=terminal.w_wc_w, w_v_w=terminal.w_v_w,
+                         reachable=terminal.reachable,
+                         horizon=terminal.horizon, sample_time=dt, r2_zoh=r2_zoh,
+                         r2_discrete=r2_discrete, reason=self._unreachable_reason(terminal))
+
+    @staticmethod
+    def _unreachable_reason(terminal):
+        if terminal.reachable:
+            return ''
+        return (f'direction w is not reachable on [0, {terminal.horizon!r}]: w^T W_c w = '
+                f'{terminal.w_wc_w:.3g} is below {REACH_RTOL:g} * lambda_max(W_c) * |w|^2')
+
+    def min_energy(self, p1=None, q1=None, p0=None, q0=None, w=None, horizon=None):
+        """
+        Minimal energy from p0 to p1 (the quantile-energy equality); see :class:`EnergyResult`.
+
+        Parameters
+        ----------
+        p1, q1 : float, optional
+            Target probability of ``{w^T X_T >= threshold}`` or its complement (one is needed).
+        p0, q0 : float, optional
+            Baseline probability or complement; by default computed from the model.
+        w : array_like, shape (n,), optional
+            Event normal; the model's by default.
+        horizon : float, optional
+            T [s]; the model's by default.
+
+        """
+        target = resolve('p1', p1, q1)
+        if target is None:
+            raise ModelError('p1', 'give the target probability p1 or its complement q1')
+        terminal = self._terminal(w, horizon)
+        base = self._baseline(terminal, p0, q0)
+        gap = quantile_gap(base, target)
+        reach = terminal.reachable or gap == 0.0
+        r2 = terminal.w_wc_w / terminal.w_v_w if terminal.reachable else 0.0
+        shift = gap * math.sqrt(terminal.w_v_w)
+        beta = shift / terminal.w_wc_w if terminal.reachable else (0.0 if gap == 0.0 else math.inf)
+        dt = self.model.sample_time
+        e_zoh = e_discrete = steps = None
+        if dt is not None:
+            sampled = self._sampled(terminal.horizon, dt)
+            steps = sampled.steps
+            e_zoh = self._sampled_energy(gap, terminal, sampled.W_zoh, sampled.W_zoh_max)
+            e_discrete = self._sampled_energy(gap, terminal, sampled.W_discrete,
+                                              sampled.W_discrete_max)
+        return EnergyResult(
+            feasible=reach, e_min=min_energy(gap, r2), r2=r2, p0=base.p, q0=base.q, p1=target.p,
+            q1=target.q, z_gap=gap, beta=beta, shift=shift, w_wc_w=terminal.w_wc_w,
+            w_v_w=terminal.w_v_w, horizon=terminal.horizon, sample_time=dt, steps=steps,
+            e_min_zoh=e_zoh, e_min_discrete=e_discrete,
+            reason='' if reach else self._unreachable_reason(terminal))
+
+    @staticmethod
+    def _sampled_energy(gap, terminal, gram, largest):
+        w_gram_w = float(terminal.w @ gram @ terminal.w)
+        r2 = w_gram_w / terminal.w_v_w if _reachable(w_gram_w, largest, terminal.w) else 0.0
+        return min_energy(gap, r2)
+
+    def probability_at_energy(self, energy, p0=None, q0=None, w=None, horizon=None):
+        """
+        Highest and lowest probabilities reachable with an energy budget.
+
+        See :class:`ProbabilityResult`.
+
+        ``p1_max = Phi(z0 + sqrt(2 E R_T^2))``, ``p1_min = Phi(z0 - sqrt(2 E R_T^2))``.
+        """
+        energy = as_scalar('energy', energy, positive=True)
+        terminal = self._terminal(w, horizon)
+        base = self._baseline(terminal, p0, q0)
+        r2 = terminal.w_wc_w / terminal.w_v_w if terminal.reachable else 0.0
+        z_shift = quantile_reach(energy, r2)
+        high = Probability.from_z(base.z + z_shift) if z_shift else base
+        low = Probability.from_z(base.z - z_shift) if z_shift else base
+        return ProbabilityResult(energy=energy, p1_max=high.p, q1_max=high.q, p1_min=low.p,
+                                 q1_min=low.q, p0=base.p, q0=base.q, r2=r2, z_shift=z_shift,
+                                 reachable=terminal.reachable, horizon=terminal.horizon)
+
+    def matched_filter(self, p1=None, q1=None, p0=None, q0=None, w=None, horizon=None):
+        """
+        Return the continuous optimal control ``u*(t) = beta K e^{A^T (T - t)} w``.
+
+        See :class:`ContinuousControl`.
+
+        Raises
+        ------
+        ModelError
+            When the direction is unreachable and ``p1 != p0``.
+
+        """
+        result = self.min_energy(p1=p1, q1=q1, p0=p0, q0=q0, w=w, horizon=horizon)
+        if not result.feasible:
+            raise ModelError('w', result.reason)
+        w = request_direction(self.model, w)
+        return ContinuousControl(A=self.model.A, gain=self.cache.effort.gain, w=w,
+                                 horizon=result.horizon, beta=result.beta, energy=result.e_min,
+                                 shift=result.shift)
+
+    def plan(self, p1=None, q1=None, p0=None, q0=None, w=None, horizon=None, sample_time=None,
+             mode='zoh'):
+        """
+        Return the optimal ZOH command sequence for one metric; see :class:`PlanResult`.
+
+        Parameters
+        ----------
+        p1, q1, p0, q0, w, horizon
+            As in :meth:`min_energy`.
+        mode : {'zoh', 'discrete'}
+            ``zoh`` minimizes the true continuous energy ``1/2 sum dt U^T M U``;
+            ``discrete`` the chain's ``1/2 sum U^T M_d U`` (Theorem 2).
+        sample_time : float, optional
+            dt [s]; the model's by default.  ``horizon / dt`` must be an integer.
+
+        Raises
+        ------
+        ModelError
+            Bad input, no sample time, or an unreachable direction with ``p1 != p0``.
+
+        """
+        mode = mode or 'zoh'
+        if mode not in MODES:
+            raise ModelError('mode', f'must be one of {", ".join(MODES)}, got {mode!r}')
+        target = resolve('p1', p1, q1)
+        if target is None:
+            raise ModelError('p1', 'give the target probability p1 or its complement q1')
+        dt = request_sample_time(self.model, sample_time)
+        if dt is None:
+            raise ModelError('sample_time', 'no sample time is configured; give one')
+        terminal = self._terminal(w, horizon)
+        steps_for(terminal.horizon, dt)
+        sampled = self._sampled(terminal.horizon, dt, field='sample_time')
+        chain = sampled.chain
+        base = self._baseline(terminal, p0, q0)
+        gap = quantile_gap(base, target)
+        shift = gap * math.sqrt(terminal.w_v_w)
+        if mode == 'zoh':
+            gain, weight = sampled.gain_zoh, dt * self.cache.effort.weight
+            gram, largest = sampled.W_zoh, sampled.W_zoh_max
+        else:
+            gain, weight = sampled.chain_effort.gain, sampled.chain_effort.weight
+            gram, largest = sampled.W_discrete, sampled.W_discrete_max
+        w_gram_w = float(terminal.w @ gram @ terminal.w)
+        reachable = _reachable(w_gram_w, largest, terminal.w)
+        if gap == 0.0:
+            u, energy, realized = np.zeros((sampled.steps, self.model.input_dim)), 0.0, 0.0
+        elif not reachable:
+            raise ModelError('w', f'direction w is not reachable with sample time {dt!r} '
+                             f'(w^T W w = {w_gram_w:.3g})')
+        else:
+            u, energy, realized = zoh_sequence(chain.A_d, chain.B_d, gain, weight, terminal.w,
+                                               shift, w_gram_w, sampled.steps)
+        return PlanResult(mode=mode, sample_time=dt, steps=sampled.steps, input_dim=u.shape[1],
+                          u=u,
+                          energy=energy, e_min=min_energy(gap, w_gram_w / terminal.w_v_w),
+                          shift=realized, target_shift=shift, p0=base.p, q0=base.q, p1=target.p,
+                          q1=target.q, r2=terminal.w_wc_w / terminal.w_v_w,
+                          horizon=terminal.horizon,
+                          w=terminal.w.tolist(), threshold=self.model.threshold)
+
+
+def solver_for(model: Model, previous: Optional[Solver] = None):
+    """Return a warmed solver for ``model``, reusing ``previous``'s Gramians for the same plant."""
+    solver = previous.with_model(model) if previous is not None else Solver(model)
+    return solver.warm()

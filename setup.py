@@ -1,0 +1,31 @@
+"""Setup script of the qeelgs_ros ament_python package."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = 'qeelgs_ros'
+
+setup(
+    name=package_name,
+    version='0.1.0',
+    packages=find_packages(exclude=['test']),
+    data_files=[
+        ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
+        ('share/' + package_name, ['package.xml']),
+        ('share/' + package_name + '/launch', glob('launch/*.launch.py')),
+        ('share/' + package_name + '/config', glob('config/*.yaml')),
+    ],
+    install_requires=['setuptools'],
+    zip_safe=True,
+    maintainer='qeelgs developers',
+    maintainer_email='dev@qeelgs.example',
+    description='ROS 2 node and command-line tools of qeelgs.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'qeelgs_node = qeelgs_ros.node:main',
+            'qeelgs = qeelgs_ros.cli.main:main',
+        ],
+    },
+)
