@@ -36,6 +36,11 @@ def _base_interval(A, horizon):
     return math.ldexp(horizon, -doublings), doublings
 
 
+def doublings(A, horizon):
+    """Return the number of doublings k used on ``[0, horizon]`` (``||A||_1 T / 2^k <= 1/2``)."""
+    return _base_interval(np.asarray(A, dtype=float), horizon)[1]
+
+
 def _van_loan(A, Q, tau):
     """Return ``(e^{A tau}, int_0^tau e^{A s} Q e^{A^T s} ds)`` for a short tau."""
     n = A.shape[0]

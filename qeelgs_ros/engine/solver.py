@@ -16,13 +16,17 @@ import numpy as np
 from .control import ContinuousControl, effort_factor, EffortFactor, zoh_sequence
 from .discretize import Discretization, discretize_zoh
 from .equality import min_energy, Probability, quantile_gap, quantile_reach, resolve
-from .gramians import discrete_gramians, gramians
+from .gramians import discrete_gramians, doublings, gramians
 from .model import (as_scalar, Model, ModelError, request_direction, request_horizon,
                     request_sample_time, steps_for)
 from .results import EnergyResult, PlanResult, ProbabilityResult, SnrResult
 
-#: ``w`` counts as reachable when ``w^T W w > REACH_RTOL * lambda_max(W) * |w|^2``.
-REACH_RTOL = 1e-10
+#: A computed ``w^T G w`` is trusted when its estimated relative error
+#: ``(k + 1) eps lambda_max(G) |w|^2 / w^T G w`` (k doublings) is at most this.
+#: ``w`` is reachable when ``w^T W_c w`` is resolved from zero to this accuracy;
+#: a terminal variance ``w^T V_T w`` that is not resolved is refused.
+ACCURACY_RTOL = 1e-6
+_EPS = float(np.finfo(float).eps)
 #: Plan modes: the energy metric the ZOH sequence minimizes.
 MODES = ('zoh', 'discrete')
 
@@ -35,7 +39,9 @@ class HorizonGramians:
     transition: np.ndarray
     V: np.ndarray
     W: np.ndarray
+    V_max: float
     W_max: float
+    doublings: int
 
 
 @dataclass(frozen=True)
@@ -56,10 +62,24 @@ class SampledGramians:
     W_discrete: np.ndarray
     W_zoh_max: float
     W_discrete_max: float
+    doublings: int
 
 
 def _largest_eigenvalue(matrix):
     return float(np.linalg.eigvalsh(matrix)[-1]) if matrix.size else 0.0
+
+
+def resolution(value, largest, w, doublings):
+    """
+    Estimate the relative error of a computed quadratic form ``w^T G w``.
+
+    Rounding leaves an absolute error of about ``(k + 1) eps lambda_max(G) |w|^2``
+    after k doublings, so the relative error is that over ``w^T G w``
+    (infinite when the computed form is not positive).
+    """
+    if not value > 0.0:
+        return math.inf
+    return (doublings + 1) * _EPS * largest * float(w @ w) / value
 
 
 class GramianCache:
@@ -107,7 +127,8 @@ class GramianCache:
             raise ModelError('horizon', f'the Gramians overflow on [0, {horizon!r}] '
                              '(e^{A T} exceeds the floating-point range)')
         return HorizonGramians(horizon=horizon, transition=transition, V=V, W=W,
-                               W_max=_largest_eigenvalue(W))
+                               V_max=_largest_eigenvalue(V), W_max=_largest_eigenvalue(W),
+                               doublings=doublings(self.A, horizon))
 
     def _build_sampled(self, horizon, sample_time):
         steps = steps_for(horizon, sample_time)
@@ -123,7 +144,8 @@ class GramianCache:
                                gain_zoh=gain_zoh,
                                V_N=V_N, W_zoh=W_zoh, W_discrete=W_discrete,
                                W_zoh_max=_largest_eigenvalue(W_zoh),
-                               W_discrete_max=_largest_eigenvalue(W_discrete))
+                               W_discrete_max=_largest_eigenvalue(W_discrete),
+                               doublings=doublings(self.A, sample_time) + 2 * steps.bit_length())
 
 
 @dataclass(frozen=True)
@@ -139,8 +161,8 @@ class _Terminal:
     reachable: bool
 
 
-def _reachable(w_gram_w, largest, w):
-    return w_gram_w > REACH_RTOL * largest * float(w @ w) and w_gram_w > 0.0
+def _reachable(w_gram_w, largest, w, count):
+    return resolution(w_gram_w, largest, w, count) <= ACCURACY_RTOL
 
 
 class Solver:
@@ -181,12 +203,19 @@ class Solver:
         grams = self.cache.horizon(horizon)
         w_wc_w = float(w @ grams.W @ w)
         w_v_w = float(w @ grams.V @ w)
+        error = resolution(w_v_w, grams.V_max, w, grams.doublings)
+        if error > ACCURACY_RTOL:
+            raise ModelError(
+                'w', f'the terminal variance w^T V_T w = {w_v_w:.3g} of this direction cannot be '
+                f'resolved on [0, {horizon!r}]: lambda_max(V_T) |w|^2 = '
+                f'{grams.V_max * float(w @ w):.3g} (growing modes of A), estimated relative '
+                f'error {min(error, 1.0):.1g}; shorten the horizon or choose another w')
         costate = grams.transition.T @ w
         if model.P0 is not None:
             w_v_w += float(costate @ model.P0 @ costate)
         z0 = (float(costate @ model.x0) - model.threshold) / math.sqrt(w_v_w)
         return _Terminal(w=w, horizon=horizon, gramians=grams, w_v_w=w_v_w, w_wc_w=w_wc_w, z0=z0,
-                         reachable=_reachable(w_wc_w, grams.W_max, w))
+                         reachable=_reachable(w_wc_w, grams.W_max, w, grams.doublings))
 
     def _sampled(self, horizon, sample_time, field='horizon'):
         try:
@@ -218,8 +247,11 @@ class Solver:
     def _unreachable_reason(terminal):
         if terminal.reachable:
             return ''
+        floor = (terminal.gramians.doublings + 1) * _EPS * terminal.gramians.W_max * float(
+            terminal.w @ terminal.w) / ACCURACY_RTOL
         return (f'direction w is not reachable on [0, {terminal.horizon!r}]: w^T W_c w = '
-                f'{terminal.w_wc_w:.3g} is below {REACH_RTOL:g} * lambda_max(W_c) * |w|^2')
+                f'{terminal.w_wc_w:.3g} is not resolved from zero (needs > {floor:.3g} for '
+                f'relative accuracy {ACCURACY_RTOL:g})')
 
     def min_energy(self, p1=None, q1=None, p0=None, q0=None, w=None, horizon=None):
         """
@@ -252,8 +284,9 @@ class Solver:
         if dt is not None:
             sampled = self._sampled(terminal.horizon, dt)
             steps = sampled.steps
-            e_zoh = self._sampled_energy(gap, terminal, sampled.W_zoh, sampled.W_zoh_max)
-            e_discrete = self._sampled_energy(gap, terminal, sampled.W_discrete,
+            e_zoh = self._sampled_energy(gap, terminal, sampled, sampled.W_zoh,
+                                         sampled.W_zoh_max)
+            e_discrete = self._sampled_energy(gap, terminal, sampled, sampled.W_discrete,
                                               sampled.W_discrete_max)
         return EnergyResult(
             feasible=reach, e_min=min_energy(gap, r2), r2=r2, p0=base.p, q0=base.q, p1=target.p,
@@ -263,9 +296,10 @@ class Solver:
             reason='' if reach else self._unreachable_reason(terminal))
 
     @staticmethod
-    def _sampled_energy(gap, terminal, gram, largest):
+    def _sampled_energy(gap, terminal, sampled, gram, largest):
         w_gram_w = float(terminal.w @ gram @ terminal.w)
-        r2 = w_gram_w / terminal.w_v_w if _reachable(w_gram_w, largest, terminal.w) else 0.0
+        reachable = _reachable(w_gram_w, largest, terminal.w, sampled.doublings)
+        r2 = w_gram_w / terminal.w_v_w if reachable else 0.0
         return min_energy(gap, r2)
 
     def probability_at_energy(self, energy, p0=None, q0=None, w=None, horizon=None):
@@ -351,7 +385,7 @@ class Solver:
             gain, weight = sampled.chain_effort.gain, sampled.chain_effort.weight
             gram, largest = sampled.W_discrete, sampled.W_discrete_max
         w_gram_w = float(terminal.w @ gram @ terminal.w)
-        reachable = _reachable(w_gram_w, largest, terminal.w)
+        reachable = _reachable(w_gram_w, largest, terminal.w, sampled.doublings)
         if gap == 0.0:
             u, energy, realized = np.zeros((sampled.steps, self.model.input_dim)), 0.0, 0.0
         elif not reachable:
