@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from qeelgs_ros.engine import ModelError, Solver
-from qeelgs_ros.engine.config import (load_model, load_parameter_file, MODEL_PARAMETERS,
-                                      model_from_parameters, parameters_from_model)
+from qeelgs_ros.engine.config import (load_model, load_parameter_file, model_from_parameters,
+                                      MODEL_PARAMETERS, parameters_from_model)
 
 DRONE = """
 {root}:

@@ -15,7 +15,7 @@ import math
 import numpy as np
 import scipy.linalg
 
-from .model import ModelError
+from .model import ModelError, numbers
 
 #: Relative eigenvalue tolerance of M (so ``sqrt`` of it on the singular values of
 #: ``Sigma^{-1/2} B``) below which a direction of the input counts as free of effect.
@@ -72,7 +72,13 @@ def effort_factor(B, Sigma, R=None, field='system.Sigma'):
         raise ModelError(
             field, 'is numerically singular (Cholesky factorization failed)') from None
     whitened = scipy.linalg.solve_triangular(lower, B, lower=True)
-    left, singular, right_t = np.linalg.svd(whitened, full_matrices=False)
+    try:
+        if not np.isfinite(whitened).all():
+            raise np.linalg.LinAlgError
+        left, singular, right_t = np.linalg.svd(whitened, full_matrices=False)
+    except np.linalg.LinAlgError:
+        raise ModelError('system.B', 'Sigma^{-1/2} B exceeds the floating-point range '
+                         '(B is too large for the noise level Sigma)') from None
     cutoff = math.sqrt(M_RANK_RTOL) * (singular[0] if singular.size else 0.0)
     rank = int(np.count_nonzero(singular > cutoff)) if singular.size and singular[0] > 0 else 0
     right = right_t[:rank].T
@@ -148,11 +154,14 @@ class ContinuousControl:
         ndarray, shape (len(times), m)
 
         """
-        times = np.atleast_1d(np.asarray(times, dtype=float))
+        times = np.atleast_1d(numbers('times', times)).astype(float)
+        if times.ndim != 1:
+            raise ModelError('times', f'expected a flat list of times, got shape {times.shape}')
         if times.size == 0:
             return np.zeros((0, self.gain.shape[0]))
-        outside = times.min() < 0 or times.max() > self.horizon * (1 + 1e-12)
-        if not np.isfinite(times).all() or outside:
+        inside = np.isfinite(times).all() and times.min() >= 0 and (
+            times.max() <= self.horizon * (1 + 1e-12))
+        if not inside:
             raise ModelError('times', f'must lie in [0, {self.horizon}]')
         spacing = np.diff(times)
         uniform = spacing.size > 1 and spacing[0] > 0 and np.allclose(

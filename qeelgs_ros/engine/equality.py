@@ -14,7 +14,7 @@ from typing import NamedTuple
 
 from scipy.special import ndtr, ndtri
 
-from .model import ModelError, probability
+from .model import as_scalar, ModelError, probability
 
 #: Quantile gaps below this are recomputed from the probability difference.
 SMALL_GAP = 0.05
@@ -70,33 +70,38 @@ def resolve(name, p=None, q=None):
         None when neither was given.
 
     """
+    complement = f'q{name[1:]}' if name.startswith('p') else f'{name} complement'
+    p = None if p is None else as_scalar(name, p)
+    q = None if q is None else as_scalar(complement, q)
     given_p = p is not None and p != 0.0
     given_q = q is not None and q != 0.0
     if given_p and given_q:
         p_value = probability(name, p)
-        q_value = probability(f'q{name[1:]}' if name.startswith('p') else f'{name} complement', q)
+        q_value = probability(complement, q)
         if abs(p_value + q_value - 1.0) > 1e-12:
             raise ModelError(name, f'both {name} = {p_value!r} and its complement {q_value!r} '
                              'are given and they do not add up to 1; give one of them')
         if p_value <= q_value:
             return Probability.from_p(p_value, name)
-        return Probability.from_q(q_value)
+        return Probability.from_q(q_value, complement)
     if given_q:
-        return Probability.from_q(q, f'q{name[1:]}' if name.startswith('p') else name)
+        return Probability.from_q(q, complement)
     if given_p:
         return Probability.from_p(p, name)
     return None
 
 
-def _phi(z):
-    return math.exp(-0.5 * z * z) / _SQRT_2PI
+def _scaled_mass(z, h):
+    """
+    Return ``int_z^{z+h} phi(t) dt / phi(z)`` by 8-point Gauss-Legendre.
 
-
-def _mass(z, h):
-    """Return ``int_z^{z+h} phi(t) dt`` by 8-point Gauss-Legendre (exact for |h| <= SMALL_GAP)."""
+    Scaled by ``phi(z)`` so that far tails (``phi(z)`` near underflow) keep their
+    digits; the nodes are exact to rounding for ``|h| <= SMALL_GAP``.
+    """
     half = 0.5 * h
-    return half * math.fsum(weight * _phi(z + half * (1.0 + node))
-                            for node, weight in zip(_GL_NODES, _GL_WEIGHTS))
+    offsets = [half * (1.0 + node) for node in _GL_NODES]
+    return half * math.fsum(weight * math.exp(-0.5 * d * (2.0 * z + d))
+                            for d, weight in zip(offsets, _GL_WEIGHTS))
 
 
 def _difference(start, end):
@@ -112,25 +117,29 @@ def _difference(start, end):
 
 def quantile_gap(start, end):
     """
-    ``Phi^-1(end) - Phi^-1(start)`` for two :class:`Probability`, compensated for tiny gaps.
+    Return ``Phi^-1(end) - Phi^-1(start)`` for two :class:`Probability`.
 
     When the direct difference of quantiles is below :data:`SMALL_GAP` it is
-    cancellation-prone; then the gap h solves ``int_{z0}^{z0+h} phi = p1 - p0``
-    (Newton on a Gauss-Legendre mass), with the probability difference taken
-    from the exactly given representations.
+    cancellation-prone (and can even round to 0 for distinct probabilities);
+    then the gap h solves ``int_{z0}^{z0+h} phi = p1 - p0`` by Newton's method
+    on a Gauss-Legendre mass scaled by ``phi(z0)``, with the probability
+    difference taken from the exactly given representations.
     """
     gap = end.z - start.z
-    if abs(gap) >= SMALL_GAP or gap == 0.0:
+    if abs(gap) >= SMALL_GAP:
         return gap
     delta = _difference(start, end)
     if delta == 0.0:
         return 0.0
-    density = _phi(start.z)
-    if density < 1e-290:
+    z0 = start.z
+    # delta / phi(z0), in logarithms so that neither factor under- or overflows.
+    log_ratio = math.log(abs(delta)) + 0.5 * z0 * z0 + math.log(_SQRT_2PI)
+    if log_ratio > math.log(SMALL_GAP * 4.0):
         return gap
-    h = delta / density
-    for _ in range(6):
-        step = (_mass(start.z, h) - delta) / _phi(start.z + h)
+    target = math.copysign(math.exp(log_ratio), delta)
+    h = target
+    for _ in range(8):
+        step = (_scaled_mass(z0, h) - target) / math.exp(-0.5 * h * (2.0 * z0 + h))
         h -= step
         if abs(step) <= 1e-17 * abs(h):
             break

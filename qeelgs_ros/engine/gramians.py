@@ -47,15 +47,16 @@ def _van_loan(A, Q, tau):
     scale = float(np.abs(Q).max())
     if scale == 0.0:
         return scipy.linalg.expm(A * tau), np.zeros_like(Q)
-    # F12 is linear in Q: normalize it so the block's norm (and Pade order) is set by A alone.
-    unit = BASE_NORM / (tau * scale * n)
+    # F12 is linear in Q: the block holds Q * tau / unit, with the norm of that part fixed
+    # at BASE_NORM, so that A alone sets the block's norm (and Pade order).
+    unit = tau * scale * n / BASE_NORM
     block = np.zeros((2 * n, 2 * n))
     block[:n, :n] = -A * tau
-    block[:n, n:] = Q * (unit * tau)
+    block[:n, n:] = Q * (BASE_NORM / (scale * n))
     block[n:, n:] = A.T * tau
     exp_block = scipy.linalg.expm(block)
     transition = exp_block[n:, n:].T
-    return transition, _symmetrize(transition @ exp_block[:n, n:]) / unit
+    return transition, _symmetrize(transition @ exp_block[:n, n:]) * unit
 
 
 def gramians(A, Qs, horizon):

@@ -46,6 +46,45 @@ def _readonly(array):
     return array
 
 
+def _has_bool(values):
+    if isinstance(values, (bool, np.bool_)):
+        return True
+    if isinstance(values, (list, tuple)):
+        return any(_has_bool(item) for item in values)
+    return isinstance(values, np.ndarray) and values.dtype == bool
+
+
+def numbers(field, values):
+    """
+    Convert ``values`` to a float array of any shape, or raise :class:`ModelError`.
+
+    Refuses None, text, booleans, ragged nesting and values beyond the float
+    range, naming ``field``.
+    """
+    if values is None:
+        raise ModelError(field, 'expected a list of numbers, got None (it is required)')
+    if isinstance(values, (str, bytes)):
+        raise ModelError(field, f'expected a list of numbers, got the text {values!r:.40}')
+    if _has_bool(values):
+        raise ModelError(field, 'expected numbers, got booleans')
+    try:
+        return np.asarray(values, dtype=float)
+    except OverflowError:
+        raise ModelError(field, 'a value exceeds the floating-point range') from None
+    except (TypeError, ValueError):
+        raise ModelError(field, 'expected a list of numbers (or equal-length rows)') from None
+
+
+def is_empty(values):
+    """Whether an optional array-like field is absent: None or of length 0."""
+    if values is None:
+        return True
+    try:
+        return len(values) == 0
+    except TypeError:
+        return False
+
+
 def as_vector(field, values, length=None, allow_empty=False):
     """
     Return ``values`` as a finite float vector, or raise :class:`ModelError`.
@@ -66,12 +105,7 @@ def as_vector(field, values, length=None, allow_empty=False):
     numpy.ndarray, shape (length,)
 
     """
-    if isinstance(values, (str, bytes)):
-        raise ModelError(field, f'expected a list of numbers, got the text {values!r}')
-    try:
-        array = np.asarray(values, dtype=float)
-    except (TypeError, ValueError):
-        raise ModelError(field, 'expected a list of numbers') from None
+    array = numbers(field, values)
     if array.ndim != 1:
         if array.ndim == 2 and 1 in array.shape:
             array = array.ravel()
@@ -91,10 +125,7 @@ def as_vector(field, values, length=None, allow_empty=False):
 
 def as_matrix(field, values, rows, cols):
     """Return ``values`` (flat row-major or nested) as a finite ``rows x cols`` matrix."""
-    try:
-        array = np.asarray(values, dtype=float)
-    except (TypeError, ValueError):
-        raise ModelError(field, 'expected a list of numbers') from None
+    array = numbers(field, values)
     if array.ndim == 2:
         if array.shape != (rows, cols):
             raise ModelError(
@@ -113,12 +144,14 @@ def as_matrix(field, values, rows, cols):
 
 def as_scalar(field, value, positive=False, allow_zero=True):
     """Return ``value`` as a finite float, or raise :class:`ModelError`."""
-    if isinstance(value, bool) or value is None:
-        raise ModelError(field, f'expected a number, got {value!r}')
+    if isinstance(value, (bool, np.bool_, str, bytes)) or value is None:
+        raise ModelError(field, f'expected a number, got {value!r:.40}')
     try:
         number = float(value)
+    except OverflowError:
+        raise ModelError(field, 'exceeds the floating-point range') from None
     except (TypeError, ValueError):
-        raise ModelError(field, f'expected a number, got {value!r}') from None
+        raise ModelError(field, f'expected a number, got {value!r:.40}') from None
     if not math.isfinite(number):
         raise ModelError(field, f'must be finite, got {number!r}')
     if positive and not (number > 0 or (allow_zero and number == 0)):
@@ -128,11 +161,14 @@ def as_scalar(field, value, positive=False, allow_zero=True):
 
 def symmetric(field, matrix):
     """Check symmetry to :data:`SYMMETRY_RTOL` and return the symmetrized matrix."""
-    scale = max(float(np.abs(matrix).max()), np.finfo(float).tiny)
-    asym = float(np.abs(matrix - matrix.T).max())
-    if asym > SYMMETRY_RTOL * scale:
-        raise ModelError(field, f'must be symmetric (max |X - X^T| = {asym:.3g})')
-    return 0.5 * (matrix + matrix.T)
+    scale = float(np.abs(matrix).max())
+    if scale == 0.0:
+        return matrix.copy()
+    unit = matrix / scale  # scaled first so that huge entries do not overflow
+    asym = float(np.abs(unit - unit.T).max())
+    if asym > SYMMETRY_RTOL:
+        raise ModelError(field, f'must be symmetric (max |X - X^T| = {asym * scale:.3g})')
+    return (0.5 * (unit + unit.T)) * scale
 
 
 def positive_definite(field, matrix):
@@ -176,6 +212,9 @@ def probability(field, value):
 def steps_for(horizon, sample_time, field='sample_time'):
     """Return ``N = horizon / sample_time`` when it is an integer to :data:`STEP_RTOL`."""
     ratio = horizon / sample_time
+    if not ratio <= MAX_STEPS + 0.5:
+        raise ModelError(
+            field, f'horizon / sample_time = {ratio:.6g} steps exceeds the limit of {MAX_STEPS}')
     steps = int(round(ratio))
     if steps < 1 or abs(steps * sample_time - horizon) > STEP_RTOL * horizon:
         raise ModelError(
@@ -264,9 +303,7 @@ class Model:
         """
         n = cls._state_dim(A, state_dim)
         A = as_matrix('system.A', A, n, n)
-        B_flat = np.asarray(B, dtype=float) if not isinstance(B, str) else None
-        if B_flat is None:
-            raise ModelError('system.B', 'expected a list of numbers')
+        B_flat = numbers('system.B', B)
         if B_flat.ndim == 2:
             m = B_flat.shape[1]
         else:
@@ -276,18 +313,18 @@ class Model:
             m = B_flat.size // n
         B = as_matrix('system.B', B, n, m)
         Sigma = positive_definite('system.Sigma', as_matrix('system.Sigma', Sigma, n, n))
-        if R is not None and np.size(R) > 0:
+        if not is_empty(R):
             R = positive_definite('system.R', as_matrix('system.R', R, m, m))
         else:
             R = None
         horizon = as_scalar('horizon', horizon, positive=True, allow_zero=False)
         w = direction('event.w', w, n)
         threshold = as_scalar('event.threshold', threshold)
-        if x0 is None or np.size(x0) == 0:
+        if is_empty(x0):
             x0 = np.zeros(n)
         else:
             x0 = as_vector('initial_state.x0', x0, length=n)
-        if P0 is not None and np.size(P0) > 0:
+        if not is_empty(P0):
             P0 = positive_semidefinite('initial_state.P0', as_matrix('initial_state.P0', P0, n, n))
         else:
             P0 = None
@@ -305,19 +342,22 @@ class Model:
     @staticmethod
     def _state_dim(A, state_dim):
         if state_dim is not None:
-            if isinstance(state_dim, bool) or not float(state_dim).is_integer() or state_dim < 1:
+            integral = isinstance(state_dim, (int, float, np.integer, np.floating)) and not (
+                isinstance(state_dim, (bool, np.bool_)))
+            if not integral or not math.isfinite(state_dim) or state_dim < 1 or (
+                    not float(state_dim).is_integer()):
                 raise ModelError('system.state_dim',
-                                 f'must be a positive integer, got {state_dim!r}')
+                                 f'must be a positive integer, got {state_dim!r:.40}')
             n = int(state_dim)
         else:
             try:
-                shape = np.shape(A)
-            except ValueError:
-                raise ModelError('system.A', 'expected a square matrix') from None
+                shape = numbers('system.A', A).shape
+            except ModelError as error:
+                raise ModelError('system.A', f'expected a square matrix; {error.reason}') from None
             if len(shape) == 2:
                 n = shape[0]
             else:
-                size = int(np.size(A))
+                size = int(np.prod(shape))
                 n = math.isqrt(size)
                 if n * n != size or n == 0:
                     raise ModelError('system.A', f'{size} numbers do not form a square matrix')
@@ -345,7 +385,7 @@ class Model:
 
 def request_direction(model, w):
     """Return the request's ``w``, or the model's when ``w`` is None or empty."""
-    if w is None or len(w) == 0:
+    if is_empty(w):
         return model.w
     return direction('w', w, model.state_dim)
 

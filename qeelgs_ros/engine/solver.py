@@ -27,6 +27,8 @@ from .results import EnergyResult, PlanResult, ProbabilityResult, SnrResult
 #: a terminal variance ``w^T V_T w`` that is not resolved is refused.
 ACCURACY_RTOL = 1e-6
 _EPS = float(np.finfo(float).eps)
+#: Largest ``||A||_1 * T`` accepted (about 40 doublings; beyond, the horizon is meaningless).
+MAX_NORM_HORIZON = 1e12
 #: Plan modes: the energy metric the ZOH sequence minimizes.
 MODES = ('zoh', 'discrete')
 
@@ -121,18 +123,48 @@ class GramianCache:
         return self._lookup(self._sampled, (horizon, sample_time),
                             lambda: self._build_sampled(horizon, sample_time))
 
+    def _check_span(self, span):
+        norm = float(np.abs(self.A).sum(axis=0).max())
+        with np.errstate(over='ignore'):
+            product = norm * span
+        if not product <= MAX_NORM_HORIZON:
+            # The configured horizon is fixed by the plant's file; a requested one by the caller.
+            field = 'system.A' if span == self.plant.horizon else 'horizon'
+            raise ModelError(field, f'||A||_1 * T = {product:.3g} exceeds {MAX_NORM_HORIZON:g} '
+                             f'(T = {span!r}); rescale time or shorten the horizon')
+
     def _build_horizon(self, horizon):
-        transition, (V, W) = gramians(self.A, [self.Sigma, self.effort.gram_weight], horizon)
-        if not (np.isfinite(V).all() and np.isfinite(W).all() and np.isfinite(transition).all()):
-            raise ModelError('horizon', f'the Gramians overflow on [0, {horizon!r}] '
-                             '(e^{A T} exceeds the floating-point range)')
+        self._check_span(horizon)
+        with np.errstate(over='ignore', invalid='ignore', under='ignore'):
+            transition, (V, W) = gramians(self.A, [self.Sigma, self.effort.gram_weight], horizon)
+        if not np.isfinite(transition).all():
+            raise ModelError('horizon', f'e^(A T) exceeds the floating-point range for '
+                             f'T = {horizon!r}; shorten the horizon')
+        if not (np.isfinite(V).all() and np.isfinite(W).all()):
+            if float(np.abs(transition).max()) > 1e10:
+                raise ModelError('horizon', f'the Gramians on [0, {horizon!r}] exceed the '
+                                 'floating-point range (growing modes of A); shorten the horizon')
+            raise ModelError('system.Sigma', f'the Gramians on [0, {horizon!r}] exceed the '
+                             'floating-point range (Sigma or B M^+ B^T is too large)')
+        V_max = _largest_eigenvalue(V)
+        if not V_max >= np.finfo(float).tiny:
+            raise ModelError('horizon', f'{horizon!r} is too short: the terminal covariance '
+                             'V_T underflows')
         return HorizonGramians(horizon=horizon, transition=transition, V=V, W=W,
-                               V_max=_largest_eigenvalue(V), W_max=_largest_eigenvalue(W),
+                               V_max=V_max, W_max=_largest_eigenvalue(W),
                                doublings=doublings(self.A, horizon))
 
     def _build_sampled(self, horizon, sample_time):
         steps = steps_for(horizon, sample_time)
+        self._check_span(horizon)
+        with np.errstate(over='ignore', invalid='ignore', under='ignore'):
+            return self._sampled_gramians(sample_time, steps)
+
+    def _sampled_gramians(self, sample_time, steps):
         chain = discretize_zoh(self.A, self.B, self.Sigma, sample_time)
+        if not all(np.isfinite(x).all() for x in (chain.A_d, chain.B_d, chain.Sigma_d)):
+            raise ModelError('sample_time', 'the ZOH discretization exceeds the floating-point '
+                             'range')
         chain_effort = effort_factor(chain.B_d, chain.Sigma_d, field='sample_time (Sigma_d)')
         gain_zoh = self.effort.pinv @ chain.B_d.T / sample_time
         q_zoh = chain.B_d @ gain_zoh
@@ -150,19 +182,53 @@ class GramianCache:
 
 @dataclass(frozen=True)
 class _Terminal:
-    """Statistics of ``w^T X_T`` for one query."""
+    """
+    Statistics of ``w^T X_T`` for one query, kept for the unit direction.
+
+    The event ``{w^T X_T >= a}`` is ``{u^T X_T >= a / |w|}`` with ``u = w / |w|``;
+    working with u keeps every quadratic form away from overflow and underflow.
+    """
 
     w: np.ndarray
+    unit: np.ndarray
+    norm: float
     horizon: float
     gramians: HorizonGramians
-    w_v_w: float
-    w_wc_w: float
+    variance: float
+    controllability: float
     z0: float
     reachable: bool
+
+    @property
+    def w_v_w(self):
+        """Terminal variance of ``w^T X_T``."""
+        return self.norm * self.norm * self.variance
+
+    @property
+    def w_wc_w(self):
+        """``w^T W_c w``."""
+        return self.norm * self.norm * self.controllability
+
+    @property
+    def r2(self):
+        """``R_T^2``, 0 when unreachable."""
+        return self.controllability / self.variance if self.reachable else 0.0
+
+    def ratio(self, gram, largest, count):
+        """``u^T G u / u^T V u`` of a sampled Gramian, 0 when not resolved."""
+        form = float(self.unit @ gram @ self.unit)
+        return form / self.variance if _reachable(form, largest, self.unit, count) else 0.0
 
 
 def _reachable(w_gram_w, largest, w, count):
     return resolution(w_gram_w, largest, w, count) <= ACCURACY_RTOL
+
+
+def _unit(w):
+    scale = float(np.abs(w).max())
+    scaled = w / scale
+    length = math.sqrt(float(scaled @ scaled))
+    return scaled / length, scale * length
 
 
 class Solver:
@@ -201,21 +267,32 @@ class Solver:
         w = request_direction(model, w)
         horizon = request_horizon(model, horizon)
         grams = self.cache.horizon(horizon)
-        w_wc_w = float(w @ grams.W @ w)
-        w_v_w = float(w @ grams.V @ w)
-        error = resolution(w_v_w, grams.V_max, w, grams.doublings)
+        unit, norm = _unit(w)
+        controllability = float(unit @ grams.W @ unit)
+        variance = float(unit @ grams.V @ unit)
+        error = resolution(variance, grams.V_max, unit, grams.doublings)
         if error > ACCURACY_RTOL:
             raise ModelError(
-                'w', f'the terminal variance w^T V_T w = {w_v_w:.3g} of this direction cannot be '
-                f'resolved on [0, {horizon!r}]: lambda_max(V_T) |w|^2 = '
-                f'{grams.V_max * float(w @ w):.3g} (growing modes of A), estimated relative '
-                f'error {min(error, 1.0):.1g}; shorten the horizon or choose another w')
-        costate = grams.transition.T @ w
+                'w', f'the terminal variance of this direction, u^T V_T u = {variance:.3g} for '
+                f'u = w / |w|, cannot be resolved on [0, {horizon!r}]: lambda_max(V_T) = '
+                f'{grams.V_max:.3g} (growing modes of A), estimated relative error '
+                f'{min(error, 1.0):.1g}; shorten the horizon or choose another w')
+        costate = grams.transition.T @ unit
         if model.P0 is not None:
-            w_v_w += float(costate @ model.P0 @ costate)
-        z0 = (float(costate @ model.x0) - model.threshold) / math.sqrt(w_v_w)
-        return _Terminal(w=w, horizon=horizon, gramians=grams, w_v_w=w_v_w, w_wc_w=w_wc_w, z0=z0,
-                         reachable=_reachable(w_wc_w, grams.W_max, w, grams.doublings))
+            variance += float(costate @ model.P0 @ costate)
+        with np.errstate(over='ignore', invalid='ignore'):
+            mean = float(costate @ model.x0)
+            z0 = (mean - model.threshold / norm) / math.sqrt(variance)
+        if not math.isfinite(z0):
+            raise ModelError('initial_state.x0', 'the baseline mean of w^T X_T relative to '
+                             'event.threshold exceeds the floating-point range')
+        if not (np.finfo(float).tiny <= norm * norm * variance < math.inf):
+            raise ModelError('w', f'|w| = {norm:.3g} is too extreme for w^T V w to be '
+                             'represented; scale w and event.threshold together')
+        return _Terminal(w=w, unit=unit, norm=norm, horizon=horizon, gramians=grams,
+                         variance=variance, controllability=controllability, z0=z0,
+                         reachable=_reachable(controllability, grams.W_max, unit,
+                                              grams.doublings))
 
     def _sampled(self, horizon, sample_time, field='horizon'):
         try:
@@ -235,9 +312,10 @@ class Solver:
         r2_zoh = r2_discrete = None
         if dt is not None:
             sampled = self._sampled(terminal.horizon, dt)
-            r2_zoh = float(terminal.w @ sampled.W_zoh @ terminal.w) / terminal.w_v_w
-            r2_discrete = float(terminal.w @ sampled.W_discrete @ terminal.w) / terminal.w_v_w
-        return SnrResult(r2=terminal.w_wc_w / terminal.w_v_w if terminal.reachable else 0.0,
+            r2_zoh = terminal.ratio(sampled.W_zoh, sampled.W_zoh_max, sampled.doublings)
+            r2_discrete = terminal.ratio(sampled.W_discrete, sampled.W_discrete_max,
+                                         sampled.doublings)
+        return SnrResult(r2=terminal.r2,
                          w_wc_w=terminal.w_wc_w, w_v_w=terminal.w_v_w,
                          reachable=terminal.reachable,
                          horizon=terminal.horizon, sample_time=dt, r2_zoh=r2_zoh,
@@ -247,8 +325,8 @@ class Solver:
     def _unreachable_reason(terminal):
         if terminal.reachable:
             return ''
-        floor = (terminal.gramians.doublings + 1) * _EPS * terminal.gramians.W_max * float(
-            terminal.w @ terminal.w) / ACCURACY_RTOL
+        floor = (terminal.gramians.doublings + 1) * _EPS * terminal.gramians.W_max * (
+            terminal.norm * terminal.norm) / ACCURACY_RTOL
         return (f'direction w is not reachable on [0, {terminal.horizon!r}]: w^T W_c w = '
                 f'{terminal.w_wc_w:.3g} is not resolved from zero (needs > {floor:.3g} for '
                 f'relative accuracy {ACCURACY_RTOL:g})')
@@ -276,31 +354,27 @@ class Solver:
         base = self._baseline(terminal, p0, q0)
         gap = quantile_gap(base, target)
         reach = terminal.reachable or gap == 0.0
-        r2 = terminal.w_wc_w / terminal.w_v_w if terminal.reachable else 0.0
-        shift = gap * math.sqrt(terminal.w_v_w)
-        beta = shift / terminal.w_wc_w if terminal.reachable else (0.0 if gap == 0.0 else math.inf)
+        r2 = terminal.r2
+        shift = gap * math.sqrt(terminal.variance) * terminal.norm
+        if terminal.reachable:
+            beta = gap * math.sqrt(terminal.variance) / terminal.controllability / terminal.norm
+        else:
+            beta = 0.0 if gap == 0.0 else math.inf
         dt = self.model.sample_time
         e_zoh = e_discrete = steps = None
         if dt is not None:
             sampled = self._sampled(terminal.horizon, dt)
             steps = sampled.steps
-            e_zoh = self._sampled_energy(gap, terminal, sampled, sampled.W_zoh,
-                                         sampled.W_zoh_max)
-            e_discrete = self._sampled_energy(gap, terminal, sampled, sampled.W_discrete,
-                                              sampled.W_discrete_max)
+            e_zoh = min_energy(gap, terminal.ratio(sampled.W_zoh, sampled.W_zoh_max,
+                                                   sampled.doublings))
+            e_discrete = min_energy(gap, terminal.ratio(sampled.W_discrete, sampled.W_discrete_max,
+                                                        sampled.doublings))
         return EnergyResult(
             feasible=reach, e_min=min_energy(gap, r2), r2=r2, p0=base.p, q0=base.q, p1=target.p,
             q1=target.q, z_gap=gap, beta=beta, shift=shift, w_wc_w=terminal.w_wc_w,
             w_v_w=terminal.w_v_w, horizon=terminal.horizon, sample_time=dt, steps=steps,
             e_min_zoh=e_zoh, e_min_discrete=e_discrete,
             reason='' if reach else self._unreachable_reason(terminal))
-
-    @staticmethod
-    def _sampled_energy(gap, terminal, sampled, gram, largest):
-        w_gram_w = float(terminal.w @ gram @ terminal.w)
-        reachable = _reachable(w_gram_w, largest, terminal.w, sampled.doublings)
-        r2 = w_gram_w / terminal.w_v_w if reachable else 0.0
-        return min_energy(gap, r2)
 
     def probability_at_energy(self, energy, p0=None, q0=None, w=None, horizon=None):
         """
@@ -313,7 +387,7 @@ class Solver:
         energy = as_scalar('energy', energy, positive=True)
         terminal = self._terminal(w, horizon)
         base = self._baseline(terminal, p0, q0)
-        r2 = terminal.w_wc_w / terminal.w_v_w if terminal.reachable else 0.0
+        r2 = terminal.r2
         z_shift = quantile_reach(energy, r2)
         high = Probability.from_z(base.z + z_shift) if z_shift else base
         low = Probability.from_z(base.z - z_shift) if z_shift else base
@@ -372,33 +446,37 @@ class Solver:
         if dt is None:
             raise ModelError('sample_time', 'no sample time is configured; give one')
         terminal = self._terminal(w, horizon)
-        steps_for(terminal.horizon, dt)
-        sampled = self._sampled(terminal.horizon, dt, field='sample_time')
+        field = 'horizon' if sample_time in (None, 0.0) and horizon not in (None, 0.0) else (
+            'sample_time')
+        steps_for(terminal.horizon, dt, field)
+        sampled = self._sampled(terminal.horizon, dt, field=field)
         chain = sampled.chain
         base = self._baseline(terminal, p0, q0)
         gap = quantile_gap(base, target)
-        shift = gap * math.sqrt(terminal.w_v_w)
+        shift = gap * math.sqrt(terminal.variance)
         if mode == 'zoh':
             gain, weight = sampled.gain_zoh, dt * self.cache.effort.weight
             gram, largest = sampled.W_zoh, sampled.W_zoh_max
         else:
             gain, weight = sampled.chain_effort.gain, sampled.chain_effort.weight
             gram, largest = sampled.W_discrete, sampled.W_discrete_max
-        w_gram_w = float(terminal.w @ gram @ terminal.w)
-        reachable = _reachable(w_gram_w, largest, terminal.w, sampled.doublings)
+        w_gram_w = float(terminal.unit @ gram @ terminal.unit)
+        reachable = _reachable(w_gram_w, largest, terminal.unit, sampled.doublings)
         if gap == 0.0:
             u, energy, realized = np.zeros((sampled.steps, self.model.input_dim)), 0.0, 0.0
         elif not reachable:
             raise ModelError('w', f'direction w is not reachable with sample time {dt!r} '
-                             f'(w^T W w = {w_gram_w:.3g})')
+                             f'(u^T W u = {w_gram_w:.3g} for u = w / |w| is not resolved from '
+                             'zero)')
         else:
-            u, energy, realized = zoh_sequence(chain.A_d, chain.B_d, gain, weight, terminal.w,
+            u, energy, realized = zoh_sequence(chain.A_d, chain.B_d, gain, weight, terminal.unit,
                                                shift, w_gram_w, sampled.steps)
         return PlanResult(mode=mode, sample_time=dt, steps=sampled.steps, input_dim=u.shape[1],
                           u=u,
-                          energy=energy, e_min=min_energy(gap, w_gram_w / terminal.w_v_w),
-                          shift=realized, target_shift=shift, p0=base.p, q0=base.q, p1=target.p,
-                          q1=target.q, r2=terminal.w_wc_w / terminal.w_v_w,
+                          energy=energy, e_min=min_energy(gap, w_gram_w / terminal.variance),
+                          shift=realized * terminal.norm, target_shift=shift * terminal.norm,
+                          p0=base.p, q0=base.q, p1=target.p, q1=target.q,
+                          r2=terminal.r2,
                           horizon=terminal.horizon,
                           w=terminal.w.tolist(), threshold=self.model.threshold)
 
