@@ -111,7 +111,7 @@ qeelgs:
     (['energy', '--params', DRONE, '--p1', '0.9', '--w', '1,2,3'], 'w'),
     (['energy', '--params', DRONE, '--p1', '0.9', '--w', '0,0'], 'w'),
     (['energy', '--params', DRONE, '--p1', '0.9', '--horizon', '-1'], 'horizon'),
-    (['energy', '--params', DRONE, '--p1', '0.9', '--horizon', '1.05'], 'horizon'),
+    (['plan', '--params', DRONE, '--p1', '0.9', '--horizon', '1.05'], 'horizon'),
     (['plan', '--params', DRONE, '--p1', '0.9', '--sample-time', '0.3'], 'sample_time'),
     (['probability', '--params', DRONE, '--energy', '-1'], 'energy'),
     (['snr', '--params', 'no/such/file.yaml'], 'params'),

@@ -332,9 +332,15 @@ def test_plan_sample_time_not_dividing_horizon(plain_solver, sample_time, words)
 
 @pytest.mark.parametrize('horizon', [1.1, 0.3, 0.1])
 def test_request_horizon_not_a_multiple_of_the_sample_time(sampled_solver, horizon):
-    for query in (lambda: sampled_solver.min_energy(p1=0.9, horizon=horizon),
-                  lambda: sampled_solver.snr(horizon=horizon)):
-        expect_error(query, 'horizon', 'integer multiple', repr(horizon), '0.25')
+    # The continuous answers stand; only the sampled figures are left out.
+    energy = sampled_solver.min_energy(p1=0.9, horizon=horizon)
+    continuous = Solver(sampled_solver.model.replace(sample_time=None)).min_energy(
+        p1=0.9, horizon=horizon)
+    assert energy.e_min == continuous.e_min and energy.horizon == horizon
+    assert energy.e_min_zoh is None and energy.e_min_discrete is None
+    assert energy.sample_time is None and energy.steps is None
+    snr = sampled_solver.snr(horizon=horizon)
+    assert snr.r2_zoh is None and snr.sample_time is None
     with pytest.raises(ModelError) as info:
         sampled_solver.plan(p1=0.9, horizon=horizon)
     assert info.value.field in ('horizon', 'sample_time')

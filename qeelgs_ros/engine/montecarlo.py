@@ -1,4 +1,5 @@
-"""Monte Carlo simulation of the exact sampled-data chain, vectorized over paths in chunks.
+"""
+Monte Carlo simulation of the exact sampled-data chain, vectorized over paths in chunks.
 
 The simulated chain is
 
@@ -42,20 +43,23 @@ LOG_LIKELIHOOD_RATIO = 'log_likelihood_ratio'
 
 
 def block_paths(state_dim):
-    """Paths per random-number block for state dimension n (a function of n only).
+    """
+    Paths per random-number block for state dimension n (a function of n only).
 
     Returns
     -------
     int
         A power of two in [:data:`MIN_BLOCK_PATHS`, :data:`MAX_BLOCK_PATHS`],
         about ``BLOCK_ELEMENTS / n``.
+
     """
     size = 1 << max(0, int(math.floor(math.log2(BLOCK_ELEMENTS / max(1, state_dim)))))
     return int(min(MAX_BLOCK_PATHS, max(MIN_BLOCK_PATHS, size)))
 
 
 def bytes_per_path(state_dim, statistics=1):
-    """Working memory of one simulated path [bytes].
+    """
+    Working memory of one simulated path [bytes].
 
     Two ``(2n)``-vectors of state and noise (the step is computed from one into
     the other), the terminal state, and one double per statistic and for the
@@ -65,12 +69,14 @@ def bytes_per_path(state_dim, statistics=1):
 
 
 def chunk_paths(state_dim, statistics=1, budget=CHUNK_BYTES):
-    """Paths propagated together so that one chunk needs about ``budget`` bytes.
+    """
+    Paths propagated together so that one chunk needs about ``budget`` bytes.
 
     Returns
     -------
     int
         A positive multiple of :func:`block_paths` (at least one block).
+
     """
     block = block_paths(state_dim)
     blocks = max(1, int(budget // (block * bytes_per_path(state_dim, statistics))))
@@ -78,7 +84,7 @@ def chunk_paths(state_dim, statistics=1, budget=CHUNK_BYTES):
 
 
 def binomial_se(successes, trials):
-    """Standard error ``sqrt(p (1 - p) / N)`` of the proportion ``p = successes / N``."""
+    """Return the standard error ``sqrt(p (1 - p) / N)`` of ``p = successes / N``."""
     if trials < 1:
         raise ValueError('trials must be >= 1')
     p = successes / trials
@@ -87,7 +93,8 @@ def binomial_se(successes, trials):
 
 @dataclass(frozen=True)
 class Estimate:
-    """A Monte Carlo estimate with its standard error.
+    """
+    A Monte Carlo estimate with its standard error.
 
     Attributes
     ----------
@@ -100,6 +107,7 @@ class Estimate:
         Number of paths N.
     kind : str
         'proportion' or 'mean'.
+
     """
 
     value: float
@@ -108,7 +116,7 @@ class Estimate:
     kind: str = 'mean'
 
     def z(self, expected):
-        """Standardized deviation ``(value - expected) / se`` (inf when se is 0 and they differ)."""
+        """Return ``(value - expected) / se`` (infinite when se is 0 and they differ)."""
         delta = self.value - expected
         if self.se > 0:
             return delta / self.se
@@ -140,12 +148,14 @@ class _Moments:
             return Estimate(self.mean, binomial_se(self.mean * self.count, self.count), self.count,
                             self.kind)
         variance = self.m2 / (self.count - 1) if self.count > 1 else 0.0
-        return Estimate(self.mean, math.sqrt(max(variance, 0.0) / self.count), self.count, self.kind)
+        se = math.sqrt(max(variance, 0.0) / self.count)
+        return Estimate(self.mean, se, self.count, self.kind)
 
 
 @dataclass(frozen=True)
 class Histogram:
-    """Counts of a scalar statistic in fixed bins.
+    """
+    Counts of a scalar statistic in fixed bins.
 
     Attributes
     ----------
@@ -153,6 +163,7 @@ class Histogram:
     counts : ndarray of int, shape (bins,)
     below, above : int
         Paths left and right of the range.
+
     """
 
     edges: np.ndarray
@@ -166,13 +177,14 @@ class Histogram:
         return int(self.counts.sum()) + self.below + self.above
 
     def density(self):
-        """Counts divided by ``total * bin width`` (integrates to the in-range fraction)."""
+        """Return counts / (total * bin width): integrates to the in-range fraction."""
         return self.counts / (max(self.total, 1) * np.diff(self.edges))
 
 
 @dataclass(frozen=True)
 class SimulationResult:
-    """What a simulation measured.
+    """
+    What a simulation measured.
 
     Attributes
     ----------
@@ -189,6 +201,7 @@ class SimulationResult:
         ``1/2 sum_k d_k^T Sigma_d^-1 d_k``: the exact mean of the log-likelihood ratio.
     complete : bool
         False for the partial result carried by :class:`Stopped`.
+
     """
 
     paths: int
@@ -200,17 +213,19 @@ class SimulationResult:
     complete: bool = True
 
     def __getitem__(self, name):
-        """The :class:`Estimate` of one statistic."""
+        """Return the :class:`Estimate` of one statistic."""
         return self.estimates[name]
 
 
 class Stopped(Exception):
-    """A simulation was stopped by ``should_stop()`` between two chunks.
+    """
+    A simulation was stopped by ``should_stop()`` between two chunks.
 
     Attributes
     ----------
     partial : SimulationResult or None
         What was measured before the stop (``complete`` is False).
+
     """
 
     def __init__(self, partial=None, message='stopped on request'):
@@ -228,13 +243,13 @@ def projection(w):
 
 
 def halfspace(w, threshold):
-    """Indicator of the halfspace event ``{w^T X_T >= threshold}``."""
+    """Return the indicator of the halfspace event ``{w^T X_T >= threshold}``."""
     w = np.asarray(w, dtype=float)
     return lambda terminal: terminal @ w >= threshold
 
 
 def interval(w, lower, upper, complement=False):
-    """Indicator of ``{lower <= w^T X_T <= upper}`` (or of its complement)."""
+    """Return the indicator of ``{lower <= w^T X_T <= upper}`` (or of its complement)."""
     w = np.asarray(w, dtype=float)
 
     def indicator(terminal):
@@ -245,15 +260,21 @@ def interval(w, lower, upper, complement=False):
 
 
 def ellipsoid(center, factor, radius, complement=False):
-    """Indicator of ``{|F^-1 (X_T - c)| <= r}`` (or of its complement).
+    """
+    Return the indicator of ``{|F^-1 (X_T - c)| <= r}`` (or of its complement).
 
     Parameters
     ----------
     center : array_like, shape (n,)
+        c, in state units.
     factor : array_like, shape (n, n)
         Lower-triangular F; with ``F F^T = V_T`` the event is a ball in the
         whitened coordinates of the terminal law.
     radius : float
+        r, in whitened units.
+    complement : bool
+        Indicate the outside of the ellipsoid instead.
+
     """
     center = np.asarray(center, dtype=float)
     factor = np.asarray(factor, dtype=float)
@@ -269,22 +290,27 @@ def ellipsoid(center, factor, radius, complement=False):
 
 
 def zoh_drift(B_d, inputs):
-    """Per-step increments ``d_k = B_d U_k`` of a zero-order-hold sequence.
+    """
+    Return the per-step increments ``d_k = B_d U_k`` of a zero-order-hold sequence.
 
     Parameters
     ----------
     B_d : ndarray, shape (n, m)
+        ZOH input matrix.
     inputs : ndarray, shape (N, m)
+        ``U_k``, row k held on ``[k dt, (k + 1) dt)``.
 
     Returns
     -------
     ndarray, shape (N, n)
+
     """
     return np.asarray(inputs, dtype=float) @ np.asarray(B_d, dtype=float).T
 
 
 def continuous_drift(input_at, A, B, transition, horizon, steps):
-    """Per-step response ``d_k = int_0^h e^{A (h - s)} B u(t_k + s) ds`` to a continuous input.
+    """
+    Per-step response ``d_k = int_0^h e^{A (h - s)} B u(t_k + s) ds`` to a continuous input.
 
     Simpson's rule on each step ``[t_k, t_k + h]``, ``h = T / N``:
     ``d_k ~ h/6 (e^{A h} B u(t_k) + 4 e^{A h/2} B u(t_k + h/2) + B u(t_k + h))``;
@@ -295,7 +321,9 @@ def continuous_drift(input_at, A, B, transition, horizon, steps):
     input_at : callable
         ``input_at(times)`` returns u at the times, shape (len(times), m).
     A : ndarray, shape (n, n)
+        Drift matrix [1/s].
     B : ndarray, shape (n, m)
+        Input matrix.
     transition : ndarray, shape (n, n)
         ``e^{A h}`` (the fine chain's ``A_d``).
     horizon : float
@@ -306,6 +334,7 @@ def continuous_drift(input_at, A, B, transition, horizon, steps):
     Returns
     -------
     ndarray, shape (N, n)
+
     """
     h = horizon / steps
     times = np.linspace(0.0, horizon, 2 * steps + 1)
@@ -316,11 +345,13 @@ def continuous_drift(input_at, A, B, transition, horizon, steps):
 
 
 def mean_shift(transition, drift):
-    """Terminal mean displacement ``sum_k A_d^{N-1-k} d_k`` by the forward recursion.
+    """
+    Terminal mean displacement ``sum_k A_d^{N-1-k} d_k`` by the forward recursion.
 
     Returns
     -------
     ndarray, shape (n,)
+
     """
     mean = np.zeros(np.asarray(transition).shape[0])
     for increment in np.asarray(drift, dtype=float):
@@ -329,18 +360,21 @@ def mean_shift(transition, drift):
 
 
 def whitened_drift(noise_cov, drift):
-    """Rows ``L^-1 d_k`` with ``Sigma_d = L L^T`` (lower Cholesky factor).
+    """
+    Rows ``L^-1 d_k`` with ``Sigma_d = L L^T`` (lower Cholesky factor).
 
     Returns
     -------
     ndarray, shape (N, n)
+
     """
     lower = np.linalg.cholesky(np.asarray(noise_cov, dtype=float))
     return scipy.linalg.solve_triangular(lower, np.asarray(drift, dtype=float).T, lower=True).T
 
 
 def chain_kl(noise_cov, drift):
-    """KL divergence of the chain with increments d_k from the one without.
+    """
+    KL divergence of the chain with increments d_k from the one without.
 
     ``D_KL = 1/2 sum_k d_k^T Sigma_d^-1 d_k`` (dimensionless).
     """
@@ -349,7 +383,7 @@ def chain_kl(noise_cov, drift):
 
 
 def initial_factor(P0, n):
-    """A square root F with ``F F^T = P0`` for a PSD P0 (eigenvalues clipped at 0), or None."""
+    """Return F with ``F F^T = P0`` for a PSD P0 (eigenvalues clipped at 0), or None."""
     if P0 is None:
         return None
     values, vectors = np.linalg.eigh(np.asarray(P0, dtype=float).reshape(n, n))
@@ -406,7 +440,8 @@ def _simulate_chunk(stepper, root, first_block, blocks, size, statistics, histog
               for name, function in statistics.items()}
     if llr is not None:
         values[LOG_LIKELIHOOD_RATIO] = llr
-    kinds = {name: 'proportion' if value.dtype == bool else 'mean' for name, value in values.items()}
+    kinds = {name: 'proportion' if value.dtype == bool else 'mean'
+             for name, value in values.items()}
     reductions = []
     for b in range(blocks):
         block = {}
@@ -429,7 +464,8 @@ def simulate(transition, noise_cov, drift, paths, seed=0, statistics=None, histo
              x0=None, P0=None, log_likelihood=False, chunk=None,
              progress: Optional[Callable[[float, float, float], None]] = None,
              should_stop: Optional[Callable[[], bool]] = None):
-    """Simulate ``paths`` paths of the chain and estimate the mean of each statistic.
+    """
+    Simulate ``paths`` paths of the chain and estimate the mean of each statistic.
 
     ``X_{k+1} = A_d X_k + d_k + L z_k`` with ``z_k ~ N(0, I)`` and ``L L^T = Sigma_d``;
     ``X_0 = x0 + F z`` with ``F F^T = P0``.
@@ -472,6 +508,7 @@ def simulate(transition, noise_cov, drift, paths, seed=0, statistics=None, histo
     Returns
     -------
     SimulationResult
+
     """
     transition = np.atleast_2d(np.asarray(transition, dtype=float))
     n = transition.shape[0]
@@ -535,7 +572,8 @@ def simulate(transition, noise_cov, drift, paths, seed=0, statistics=None, histo
 
 
 def simulate_zoh(chain, inputs, paths, seed=0, statistics=None, **options):
-    """:func:`simulate` for a zero-order-hold sequence on a :class:`Discretization`.
+    """
+    Simulate a zero-order-hold sequence on a :class:`Discretization`; see :func:`simulate`.
 
     Parameters
     ----------
@@ -543,8 +581,15 @@ def simulate_zoh(chain, inputs, paths, seed=0, statistics=None, **options):
         ``A_d``, ``B_d``, ``Sigma_d`` of the sample time.
     inputs : ndarray, shape (N, m)
         ``U_k``, row k held on ``[k dt, (k + 1) dt)``.
+    paths : int
+        Number of paths.
+    seed : int or numpy.random.SeedSequence
+        Root of the per-block streams.
+    statistics : mapping of str to callable, optional
+        As for :func:`simulate`.
     **options
         Passed to :func:`simulate`.
+
     """
     return simulate(chain.A_d, chain.Sigma_d, zoh_drift(chain.B_d, inputs), paths, seed=seed,
                     statistics=statistics, **options)

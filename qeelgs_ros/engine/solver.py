@@ -302,16 +302,33 @@ class Solver:
                 raise ModelError(field, error.reason) from None
             raise
 
+    def _sampled_companion(self, terminal):
+        """
+        Return the sampled Gramians for the configured sample time, or None.
+
+        None without a sample time, and for a requested horizon that the sample
+        time does not divide: the continuous answer stands, without sampled figures.
+        """
+        dt = self.model.sample_time
+        if dt is None:
+            return None
+        if terminal.horizon != self.model.horizon:
+            try:
+                steps_for(terminal.horizon, dt, 'horizon')
+            except ModelError:
+                return None
+        return self._sampled(terminal.horizon, dt)
+
     def _baseline(self, terminal, p0, q0):
         return resolve('p0', p0, q0) or Probability.from_z(terminal.z0)
 
     def snr(self, w=None, horizon=None):
         """Controllability-to-noise ratio ``R_T^2(w)``; see :class:`SnrResult`."""
         terminal = self._terminal(w, horizon)
-        dt = self.model.sample_time
+        sampled = self._sampled_companion(terminal)
+        dt = None if sampled is None else self.model.sample_time
         r2_zoh = r2_discrete = None
-        if dt is not None:
-            sampled = self._sampled(terminal.horizon, dt)
+        if sampled is not None:
             r2_zoh = terminal.ratio(sampled.W_zoh, sampled.W_zoh_max, sampled.doublings)
             r2_discrete = terminal.ratio(sampled.W_discrete, sampled.W_discrete_max,
                                          sampled.doublings)
@@ -360,10 +377,10 @@ class Solver:
             beta = gap * math.sqrt(terminal.variance) / terminal.controllability / terminal.norm
         else:
             beta = 0.0 if gap == 0.0 else math.inf
-        dt = self.model.sample_time
+        sampled = self._sampled_companion(terminal)
+        dt = None if sampled is None else self.model.sample_time
         e_zoh = e_discrete = steps = None
-        if dt is not None:
-            sampled = self._sampled(terminal.horizon, dt)
+        if sampled is not None:
             steps = sampled.steps
             e_zoh = min_energy(gap, terminal.ratio(sampled.W_zoh, sampled.W_zoh_max,
                                                    sampled.doublings))

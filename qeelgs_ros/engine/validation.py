@@ -1,11 +1,12 @@
-"""Independent validation of the engine by simulating the controlled stochastic system.
+"""
+Independent validation of the engine by simulating the controlled stochastic system.
 
 Seven checks compare what the engine predicts with what happens to simulated
 paths (:mod:`.montecarlo`), or test an inequality the theory guarantees:
 
-1. Halfspace probability under the optimal ZOH plan on the exact sampled chain
-   (``A_d``, ``B_d``, ``Sigma_d`` from the solver's cache) must be p1, and
-   without control p0.
+1. Halfspace probability under the optimal ZOH plans (both metrics) on the
+   exact sampled chain (``A_d``, ``B_d``, ``Sigma_d`` from the solver's cache)
+   must be p1, and without control p0.
 2. The continuous matched filter ``u*(t)`` on a fine grid must reach p1 too.
 3. KL-energy identity (Proposition 1): the Girsanov log-likelihood ratio of the
    fine-grid paths estimates ``D_KL(P_u || P_0)``, to be compared with the
@@ -22,8 +23,8 @@ paths (:mod:`.montecarlo`), or test an inequality the theory guarantees:
    range of dt, with the paper's rule of thumb ``dt <= 0.2 / ||A||`` marked.
 
 A statistical check passes when the prediction lies within
-:data:`SE_MULTIPLE` standard errors of the estimate; with about 20 such tests
-in a full run, the chance of a false alarm is about 20 * 6.3e-5 = 1.3e-3.
+:data:`SE_MULTIPLE` standard errors of the estimate; with 22 such tests in a
+full run, the chance of a false alarm is about 22 * 6.3e-5 = 1.4e-3.
 Every check is seeded from ``SeedSequence(seed)`` with its own spawn key, so a
 seed gives the same numbers whichever checks are run.
 """
@@ -92,7 +93,8 @@ CHECKS = {
 
 @dataclass(frozen=True)
 class Check:
-    """The outcome of one comparison.
+    """
+    The outcome of one comparison.
 
     Attributes
     ----------
@@ -112,6 +114,7 @@ class Check:
     relation : str
         How value and expected are compared: '~' (within ``SE_MULTIPLE`` SE),
         '>=', '<=' or '=='.
+
     """
 
     name: str
@@ -139,7 +142,8 @@ def _finite(value):
 
 @dataclass(frozen=True)
 class ValidationSetup:
-    """The request being validated, with an event threshold consistent with p0.
+    """
+    The request being validated, with an event threshold consistent with p0.
 
     Attributes
     ----------
@@ -156,6 +160,7 @@ class ValidationSetup:
         ``w^T e^{A T} x0``, the mean of ``w^T X_T`` without control.
     notes : tuple of str
         What the validation chose (sample time, threshold).
+
     """
 
     solver: Solver
@@ -168,7 +173,7 @@ class ValidationSetup:
 
     @property
     def model(self):
-        """The validated :class:`Model`."""
+        """Return the validated :class:`Model`."""
         return self.solver.model
 
     @property
@@ -178,17 +183,17 @@ class ValidationSetup:
 
     @property
     def steps(self):
-        """Number of ZOH steps N = T / dt."""
+        """Return the number of ZOH steps N = T / dt."""
         return self.model.steps
 
     @property
     def chain(self):
-        """The exact ZOH chain (``A_d``, ``B_d``, ``Sigma_d``) of the solver's cache."""
+        """Return the exact ZOH chain of the solver's cache: ``A_d``, ``B_d``, ``Sigma_d``."""
         return self.solver.cache.sampled(self.model.horizon, self.sample_time).chain
 
     @property
     def sd(self):
-        """Standard deviation of ``w^T X_T`` (with ``Psi P0 Psi^T``)."""
+        """Return the standard deviation of ``w^T X_T`` (with ``Psi P0 Psi^T``)."""
         return math.sqrt(self.energy.w_v_w)
 
 
@@ -198,7 +203,7 @@ def _terminal_mean(solver, w, horizon):
     return float(np.asarray(w) @ transition @ solver.model.x0)
 
 
-def _baseline_arguments(baseline):
+def baseline_arguments(baseline):
     """``p0`` or ``q0`` keywords carrying a :class:`Probability` at full accuracy."""
     if baseline.p <= baseline.q:
         return {'p0': baseline.p, 'q0': None}
@@ -206,7 +211,8 @@ def _baseline_arguments(baseline):
 
 
 def prepare(solver, p1=None, q1=None, p0=None, q0=None):
-    """Set up the validation of one request.
+    """
+    Set up the validation of one request.
 
     Without a sample time in the model, ``T / DEFAULT_STEPS`` is used.  When p0
     (or q0) is given, the event threshold becomes
@@ -221,6 +227,7 @@ def prepare(solver, p1=None, q1=None, p0=None, q0=None):
     ------
     ModelError
         Bad probabilities, or an unreachable direction with ``p1 != p0``.
+
     """
     model = solver.model
     notes = []
@@ -275,7 +282,7 @@ class _Tracker:
         self.held = None
 
     def simulation(self, cost, primary=True):
-        """The simulator's callback for a simulation of ``cost`` path-steps."""
+        """Return the simulator's callback for a simulation of ``cost`` path-steps."""
         if self.callback is None:
             return None
         start = self.done
@@ -291,13 +298,6 @@ class _Tracker:
         self.done += cost
 
 
-def _scaled(callback, start, width):
-    """A progress callback for a part ``[start, start + width]`` of the whole."""
-    if callback is None:
-        return None
-    return lambda fraction, estimate, se: callback(start + width * fraction, estimate, se)
-
-
 def _stop_requested(should_stop):
     if should_stop is not None and should_stop():
         raise Stopped(None)
@@ -307,9 +307,9 @@ def _stop_requested(should_stop):
 
 
 def _statistical(name, number, estimate, expected, detail):
-    """A '~' check: passes within ``SE_MULTIPLE`` SE, with enough events for a proportion."""
+    """Return a '~' check: within ``SE_MULTIPLE`` SE, and enough events for a proportion."""
     deviation = abs(estimate.value - expected)
-    passed = deviation <= SE_MULTIPLE * estimate.se
+    passed = math.isfinite(deviation) and deviation <= SE_MULTIPLE * estimate.se
     if estimate.kind == 'proportion':
         seen = estimate.paths * min(estimate.value, 1.0 - estimate.value)
         wanted = estimate.paths * min(expected, 1.0 - expected)
@@ -335,26 +335,41 @@ def _aggregate(name, number, cases, detail):
                  detail=f'{detail}; worst case shown; {summary}', number=number)
 
 
-def implied_energy(p1_estimate, p0_estimate, r2):
-    """Energy the equality assigns to measured probabilities, with its delta-method SE.
+def _density(z):
+    return math.exp(-0.5 * z * z) / math.sqrt(2.0 * math.pi)
 
-    ``E = (Phi^-1(p1) - Phi^-1(p0))^2 / (2 R^2)`` and
-    ``SE^2 = (gap / R^2)^2 (SE_1^2 / phi(z_1)^2 + SE_0^2 / phi(z_0)^2)``.
+
+def quantile_gap_estimate(p1_estimate, p0_estimate):
+    """
+    Estimate the quantile gap ``Phi^-1(p1) - Phi^-1(p0)`` from two independent proportions.
+
+    Delta method: ``SE^2 = SE_1^2 / phi(z_1)^2 + SE_0^2 / phi(z_0)^2``.
 
     Returns
     -------
     Estimate
+
     """
     z1, z0 = float(ndtri(p1_estimate.value)), float(ndtri(p0_estimate.value))
-    gap = z1 - z0
+    paths = min(p1_estimate.paths, p0_estimate.paths)
     if not (math.isfinite(z1) and math.isfinite(z0)):
-        return Estimate(math.inf, math.inf, p1_estimate.paths)
+        return Estimate(z1 - z0, math.inf, paths)
+    se = math.hypot(p1_estimate.se / _density(z1), p0_estimate.se / _density(z0))
+    return Estimate(z1 - z0, se, paths)
 
-    def density(z):
-        return math.exp(-0.5 * z * z) / math.sqrt(2.0 * math.pi)
-    slope = abs(gap) / r2
-    se = slope * math.hypot(p1_estimate.se / density(z1), p0_estimate.se / density(z0))
-    return Estimate(0.5 * gap * gap / r2, se, min(p1_estimate.paths, p0_estimate.paths))
+
+def implied_energy(gap, r2):
+    """
+    Return the energy the equality assigns to an estimated quantile gap, with its SE.
+
+    ``E = gap^2 / (2 R^2)`` and, by the delta method, ``SE_E = |gap| SE_gap / R^2``.
+
+    Returns
+    -------
+    Estimate
+
+    """
+    return Estimate(0.5 * gap.value ** 2 / r2, abs(gap.value) * gap.se / r2, gap.paths)
 
 
 def _histogram_edges(setup, bins=120):
@@ -368,7 +383,7 @@ def _histogram_edges(setup, bins=120):
 
 
 def _plan_simulation(setup, paths, seed, cache, tracker, should_stop):
-    """The engine's ZOH plan on the chain: event, histogram and log-likelihood ratio."""
+    """Simulate the engine's ZOH plan: event, histogram and log-likelihood ratio."""
     key = 'plan'
     if cache is not None and key in cache:
         return cache[key]
@@ -408,20 +423,38 @@ def _baseline_simulation(setup, paths, seed, cache, tracker, should_stop):
     return result
 
 
+def _discrete_plan_simulation(setup, paths, seed, cache, tracker, should_stop):
+    """Simulate Theorem 2's sequence (metric ``1/2 sum U^T M_d U``): event and chain KL."""
+    if cache is not None and 'discrete_plan' in cache:
+        return cache['discrete_plan']
+    plan = setup.solver.plan(mode='discrete', **setup.probabilities)
+    result = _simulate_inputs(setup, plan.u, paths, _seed(seed, 1, 2), tracker, should_stop,
+                              log_likelihood=True, primary=False)
+    if cache is not None:
+        cache['discrete_plan'] = (plan, result)
+    return plan, result
+
+
 def check_halfspace(setup, paths=DEFAULT_PATHS, seed=0, inputs=None, progress=None,
                     should_stop=None, cache=None):
-    """Check 1: ``P(w^T X_T >= a)`` on the simulated chain under the plan and without control.
+    """
+    Check 1: ``P(w^T X_T >= a)`` on the simulated chain under the plan and without control.
 
     Simulates ``X_{k+1} = A_d X_k + B_d U_k + xi_k`` with the optimal ZOH plan U
-    (``solver.plan``, metric 'zoh') and with ``U = 0``; each proportion must lie
-    within ``SE_MULTIPLE`` binomial SE of p1 and p0.  The energy the equality
-    assigns to the two estimates is compared with ``E_min`` as well.
+    (``solver.plan``, metric 'zoh'), with Theorem 2's sequence (metric
+    'discrete') and with ``U = 0``; each proportion must lie within
+    ``SE_MULTIPLE`` binomial SE of p1 (p0 without control).  The quantile gap of
+    the estimates is compared with the planned one, and the energy it implies
+    with ``E_min``.
 
     Parameters
     ----------
     setup : ValidationSetup
+        The request (:func:`prepare`).
     paths : int
+        Paths per simulation.
     seed : int
+        Root seed; this check draws from its own streams.
     inputs : ndarray, shape (N, m), optional
         Simulate this sequence instead of the engine's plan (e.g. a deliberately
         wrong one: the check must then fail).
@@ -435,10 +468,12 @@ def check_halfspace(setup, paths=DEFAULT_PATHS, seed=0, inputs=None, progress=No
     Returns
     -------
     list of Check
-        'halfspace_plan', 'halfspace_no_control', 'halfspace_implied_energy'.
+        'halfspace_plan', 'halfspace_discrete_plan', 'halfspace_no_control',
+        'halfspace_quantile_gap'.
+
     """
     paths = _check_paths(paths)
-    tracker = _Tracker(progress, 2 * paths * setup.steps)
+    tracker = _Tracker(progress, 3 * paths * setup.steps)
     if inputs is None:
         _, planned = _plan_simulation(setup, paths, seed, cache, tracker, should_stop)
         source = 'optimal ZOH plan'
@@ -446,19 +481,27 @@ def check_halfspace(setup, paths=DEFAULT_PATHS, seed=0, inputs=None, progress=No
         inputs = np.asarray(inputs, dtype=float).reshape(setup.steps, setup.model.input_dim)
         planned = _simulate_inputs(setup, inputs, paths, _seed(seed, 1, 0), tracker, should_stop)
         source = 'the given input sequence'
+    _, discrete = _discrete_plan_simulation(setup, paths, seed, cache, tracker, should_stop)
     baseline = _baseline_simulation(setup, paths, seed, cache, tracker, should_stop)
     dt, steps = setup.sample_time, setup.steps
     where = f'{paths} paths of the exact chain, dt = {dt:.6g} s, N = {steps}'
     energy = setup.energy
-    implied = implied_energy(planned['event'], baseline['event'], energy.r2)
+    gap = quantile_gap_estimate(planned['event'], baseline['event'])
+    implied = implied_energy(gap, energy.r2)
+    relative = abs(implied.value - energy.e_min) / energy.e_min if energy.e_min > 0 else 0.0
     return [
         _statistical('halfspace_plan', 1, planned['event'], setup.target.p,
                      f'P(w^T X_T >= a) under the {source}; {where}'),
+        _statistical('halfspace_discrete_plan', 1, discrete['event'], setup.target.p,
+                     f'P(w^T X_T >= a) under the optimal sequence of the chain metric '
+                     f'(Theorem 2); {where}'),
         _statistical('halfspace_no_control', 1, baseline['event'], setup.baseline.p,
                      f'P(w^T X_T >= a) with U = 0; {where}'),
-        _statistical('halfspace_implied_energy', 1, implied, energy.e_min,
-                     '(Phi^-1(p1_hat) - Phi^-1(p0_hat))^2 / (2 R_T^2) against E_min, '
-                     'delta-method SE'),
+        _statistical('halfspace_quantile_gap', 1, gap, energy.z_gap,
+                     'Phi^-1(p1_hat) - Phi^-1(p0_hat) against the planned quantile shift '
+                     f'(delta-method SE); implied energy gap^2 / (2 R_T^2) = '
+                     f'{implied.value:.8g} +- {implied.se:.2g} against E_min = '
+                     f'{energy.e_min:.8g} (relative deviation {relative:.2e})'),
     ]
 
 
@@ -467,7 +510,8 @@ def check_halfspace(setup, paths=DEFAULT_PATHS, seed=0, inputs=None, progress=No
 
 @dataclass(frozen=True)
 class FineGrid:
-    """The continuous control discretized exactly in the noise, by Simpson in the input.
+    """
+    The continuous control discretized exactly in the noise, by Simpson in the input.
 
     Attributes
     ----------
@@ -483,6 +527,7 @@ class FineGrid:
         The fine chain's KL divergence: the exact mean of the estimator of check 3.
     bias_probability, bias_kl : float
         Change from K/2 to K steps: an upper estimate of the remaining grid bias.
+
     """
 
     steps: int
@@ -495,7 +540,8 @@ class FineGrid:
 
 
 def fine_grid(setup, paths=DEFAULT_PATHS, control=None):
-    """Refine the grid of checks 2 and 3 until its bias is below ``BIAS_FRACTION`` SE.
+    """
+    Refine the grid of checks 2 and 3 until its bias is below ``BIAS_FRACTION`` SE.
 
     K doubles from ``max(N, MIN_FINE_STEPS)`` until both the predicted
     probability and the chain KL change by less than ``BIAS_FRACTION`` times
@@ -504,12 +550,17 @@ def fine_grid(setup, paths=DEFAULT_PATHS, control=None):
 
     Parameters
     ----------
+    setup : ValidationSetup
+        The request (:func:`prepare`).
+    paths : int
+        Paths of the simulation the bias is compared with.
     control : object with ``at(times)``, optional
         The continuous input; ``solver.matched_filter`` by default.
 
     Returns
     -------
     FineGrid
+
     """
     model = setup.model
     solver = setup.solver
@@ -534,8 +585,9 @@ def fine_grid(setup, paths=DEFAULT_PATHS, control=None):
         bias_p = abs(current[2] - previous[2])
         bias_kl = abs(current[3] - previous[3])
         se_kl = math.sqrt(2.0 * max(current[3], 0.0) / paths)
-        if (bias_p <= BIAS_FRACTION * se_p and bias_kl <= BIAS_FRACTION * se_kl) or \
-                steps >= MAX_FINE_STEPS:
+        # With an effort weight R the fine chain's KL is itself the reference of check 3.
+        kl_converged = model.R is not None or bias_kl <= BIAS_FRACTION * se_kl
+        if (bias_p <= BIAS_FRACTION * se_p and kl_converged) or steps >= MAX_FINE_STEPS:
             break
         previous = current
     chain, drift, probability, kl = current
@@ -571,7 +623,8 @@ def _continuous_simulation(setup, paths, seed, grid, control, cache, tracker, sh
 
 def check_continuous(setup, paths=DEFAULT_PATHS, seed=0, control=None, progress=None,
                      should_stop=None, cache=None):
-    """Check 2: the continuous ``u*(t)`` simulated on a fine grid reaches p1.
+    """
+    Check 2: the continuous ``u*(t)`` simulated on a fine grid reaches p1.
 
     The noise is exact per fine step (``Sigma_h``); the input's response per step
     is Simpson's rule on ``u*`` evaluated by ``ContinuousControl.at``, with K
@@ -579,13 +632,22 @@ def check_continuous(setup, paths=DEFAULT_PATHS, seed=0, control=None, progress=
 
     Parameters
     ----------
+    setup : ValidationSetup
+        The request (:func:`prepare`).
+    paths : int
+        Paths per simulation.
+    seed : int
+        Root seed; this check draws from its own streams.
     control : object with ``at(times)``, optional
         Replaces the engine's matched filter (to show that a wrong one fails).
+    progress, should_stop, cache
+        As for :func:`check_halfspace`.
 
     Returns
     -------
     list of Check
         'continuous_plan'.
+
     """
     paths = _check_paths(paths)
     grid = _grid(setup, paths, control, cache)
@@ -600,25 +662,27 @@ def check_continuous(setup, paths=DEFAULT_PATHS, seed=0, control=None, progress=
 
 def check_kl(setup, paths=DEFAULT_PATHS, seed=0, control=None, progress=None, should_stop=None,
              cache=None):
-    """Check 3: the Girsanov estimate of ``D_KL(P_u || P_0)`` against the energy.
+    """
+    Check 3: the Girsanov estimate of ``D_KL(P_u || P_0)`` against the energy.
 
     Continuous: the mean log-likelihood ratio of the fine-grid paths under u*
     against ``E_min = E(u*)`` (Proposition 1; with an effort weight R the energy
     is not a KL, and the fine chain's KL is the reference instead).  Sampled:
     the chain's log-likelihood ratio under the ZOH plan against the plan's
-    discrete-metric energy ``1/2 sum_k U_k^T M_d U_k`` (ERRATA 3).
+    discrete-metric energy ``1/2 sum_k U_k^T M_d U_k`` (ERRATA 3), and under
+    Theorem 2's sequence against its closed form ``E_discrete``.
 
     Returns
     -------
     list of Check
-        'kl_continuous', 'kl_sampled_chain'.
+        'kl_continuous', 'kl_sampled_chain', 'kl_discrete_plan'.
+
     """
     paths = _check_paths(paths)
     grid = _grid(setup, paths, control, cache)
     cached = cache is not None and control is None and 'continuous' in cache
-    planned = cache is not None and 'plan' in cache
-    tracker = _Tracker(progress, paths * ((0 if cached else grid.steps)
-                                          + (0 if planned else setup.steps)))
+    planned = sum(1 for key in ('plan', 'discrete_plan') if cache is None or key not in cache)
+    tracker = _Tracker(progress, paths * ((0 if cached else grid.steps) + planned * setup.steps))
     result = _continuous_simulation(setup, paths, seed, grid, control, cache, tracker, should_stop)
     llr = result[montecarlo.LOG_LIKELIHOOD_RATIO]
     energy = setup.energy
@@ -643,6 +707,12 @@ def check_kl(setup, paths=DEFAULT_PATHS, seed=0, control=None, progress=None, sh
         f'chain log-likelihood ratio under the ZOH plan against 1/2 sum U^T M_d U; the same '
         f'input costs 1/2 sum dt U^T M U = {plan.energy:.8g} in continuous time '
         f'(ratio {ratio:.6g})'))
+    _, simulated = _discrete_plan_simulation(setup, paths, seed, cache, tracker, should_stop)
+    checks.append(_statistical(
+        'kl_discrete_plan', 3, simulated[montecarlo.LOG_LIKELIHOOD_RATIO], energy.e_min_discrete,
+        'chain log-likelihood ratio under the sequence of Theorem 2 against its closed form '
+        f'E_discrete = {energy.e_min_discrete:.8g} (E_min = {energy.e_min:.8g}, '
+        f'E_zoh = {energy.e_min_zoh:.8g})'))
     return checks
 
 
@@ -660,7 +730,8 @@ def _costates(transition, w, steps):
 
 
 def check_optimality(setup, trials=OPTIMALITY_TRIALS, seed=0, steps=None):
-    """Check 4: random admissible inputs never cost less than ``E_min``.
+    """
+    Check 4: random admissible inputs never cost less than ``E_min``.
 
     On a grid of ``steps`` intervals (``OPTIMALITY_STEPS`` by default), random
     piecewise-constant inputs (white, smooth, and the ZOH optimum perturbed by
@@ -672,6 +743,7 @@ def check_optimality(setup, trials=OPTIMALITY_TRIALS, seed=0, steps=None):
     -------
     list of Check
         'optimality' (value: the smallest excess ``E - E_min``).
+
     """
     model = setup.model
     horizon = model.horizon
@@ -728,7 +800,8 @@ def _increasing_pair(setup):
 
 
 def interval_energies(setup, lengths=INTERVAL_LENGTHS):
-    """Intervals ``{a1 <= w^T X_T <= a2}`` with baseline p0 and the energy to reach p1.
+    """
+    Intervals ``{a1 <= w^T X_T <= a2}`` with baseline p0 and the energy to reach p1.
 
     In standard units ``x = (w^T X_T - m0) / sqrt(v)`` the interval C = [l, l + L]
     (mirrored when p1 < p0, and the event is then its complement) has
@@ -741,6 +814,7 @@ def interval_energies(setup, lengths=INTERVAL_LENGTHS):
     list of dict
         ``length``, ``lower``, ``upper`` (in units of ``w^T X_T``), ``shift`` d,
         ``energy``, ``margin`` (energy minus the halfspace ``E_min``), ``complement``.
+
     """
     low_p, high_p, sign = _increasing_pair(setup)
     shortest = 2.0 * float(ndtri(0.5 * (1.0 + high_p)))
@@ -768,7 +842,8 @@ def _square_root(matrix):
 
 
 def ball_energy(setup):
-    """A ball in the whitened terminal coordinates with baseline p0 and its least energy.
+    """
+    Find a ball in whitened terminal coordinates with baseline p0, and its least energy.
 
     With ``F F^T = V`` (terminal covariance, Cholesky) and ``y = F^-1 (X_T - m_T)``,
     the event is ``{|y - c| <= r}`` with ``c = D e`` along the whitened normal
@@ -784,6 +859,7 @@ def ball_energy(setup):
         ``center``, ``factor``, ``radius``, ``shift`` (mu, state units), ``energy``,
         ``bound`` (``gap^2 / (2 max_w R^2)``, the Borell-Sudakov-Tsirelson bound),
         ``r2_max``, ``complement``; None when no such ball is reachable.
+
     """
     model = setup.model
     grams = setup.solver.cache.horizon(model.horizon)
@@ -835,7 +911,8 @@ def ball_energy(setup):
 
 
 def _inputs_for_shift(setup, shift):
-    """ZOH inputs moving the terminal mean by the vector ``shift`` (least zoh-metric energy).
+    """
+    ZOH inputs moving the terminal mean by the vector ``shift`` (least zoh-metric energy).
 
     ``U_k = M^+ B_d^T g_k / dt`` with ``g_k = (A_d^T)^{N-1-k} lambda`` and
     ``lambda = W_zoh^+ shift``.
@@ -846,7 +923,8 @@ def _inputs_for_shift(setup, shift):
 
 
 def check_events(setup, paths=DEFAULT_PATHS, seed=0, progress=None, should_stop=None):
-    """Check 5: interval and ball events need at least the halfspace-type energy (Lemma 1).
+    """
+    Check 5: interval and ball events need at least the halfspace-type energy (Lemma 1).
 
     Interval events depend on ``w^T X_T`` alone, so their energy is compared with
     the halfspace ``E_min`` of the same w.  For the ball the valid lower bound is
@@ -858,6 +936,7 @@ def check_events(setup, paths=DEFAULT_PATHS, seed=0, progress=None, should_stop=
     -------
     list of Check
         'interval_energy', 'interval_probability', 'ball_energy', 'ball_probability'.
+
     """
     paths = _check_paths(paths)
     model = setup.model
@@ -865,7 +944,8 @@ def check_events(setup, paths=DEFAULT_PATHS, seed=0, progress=None, should_stop=
     intervals = interval_energies(setup)
     e_min = setup.energy.e_min
     margin = min(item['margin'] for item in intervals)
-    text = ', '.join(f'L = {item["length"]:.3g} sd: dE = {item["margin"]:.3e}' for item in intervals)
+    text = ', '.join(f'L = {item["length"]:.3g} sd: dE = {item["margin"]:.3e}'
+                     for item in intervals)
     checks = [Check('interval_energy', bool(margin >= -ENERGY_RTOL * e_min), margin, 0.0,
                     detail=f'energy of interval events minus E_min (3 lengths): {text}; found '
                     'by root finding, deterministic', number=5, relation='>=')]
@@ -936,7 +1016,7 @@ def _nearly_parallel_input(model, epsilon, rng):
 
 
 def _augmented(model, coupling):
-    """An extra stable state ``dz = -z/T dt + coupling |B| 1^T u dt + noise``, and ``w = e_z``."""
+    """Add a stable state ``dz = -z/T dt + coupling |B| 1^T u dt + noise``; ``w = e_z``."""
     n, m = model.state_dim, model.input_dim
     A = np.zeros((n + 1, n + 1))
     A[:n, :n] = model.A
@@ -956,7 +1036,8 @@ def _augmented(model, coupling):
 
 def check_stress(setup, paths=DEFAULT_PATHS, seed=0, directions=RANDOM_DIRECTIONS, progress=None,
                  should_stop=None):
-    """Check 6: random directions and stress plants; prediction and simulation agree.
+    """
+    Check 6: random directions and stress plants; prediction and simulation agree.
 
     * ``directions`` random unit w (threshold set for the same p0): the plan reaches p1;
     * an extra input nearly parallel to the first (``NEAR_SINGULAR``: cond(M) ~ 1e8)
@@ -970,12 +1051,13 @@ def check_stress(setup, paths=DEFAULT_PATHS, seed=0, directions=RANDOM_DIRECTION
     Returns
     -------
     list of Check
+
     """
     paths = _check_paths(paths)
     model = setup.model
     rng = np.random.Generator(np.random.PCG64(_seed(seed, 6, 0)))
     tracker = _Tracker(progress, (directions + 5) * paths * setup.steps)
-    baseline = _baseline_arguments(setup.baseline)
+    baseline = baseline_arguments(setup.baseline)
     target = {'p1': setup.probabilities['p1'], 'q1': setup.probabilities['q1']}
     checks = []
 
@@ -1055,7 +1137,8 @@ def check_stress(setup, paths=DEFAULT_PATHS, seed=0, directions=RANDOM_DIRECTION
 
 @dataclass(frozen=True)
 class SamplingCurve:
-    """Sampled minimal energies against the sample time.
+    """
+    Sampled minimal energies against the sample time.
 
     Attributes
     ----------
@@ -1071,6 +1154,7 @@ class SamplingCurve:
         ``RULE_OF_THUMB / ||A||_2`` [s] (inf for A = 0).
     rule_steps : int
         Smallest N with ``T / N <= rule``.
+
     """
 
     sample_times: np.ndarray
@@ -1088,18 +1172,20 @@ class SamplingCurve:
 
 
 def sampling_curve(setup, steps=SAMPLING_STEPS):
-    """``E_zoh(T/N)`` and ``E_discrete(T/N)`` for N in ``steps`` and at the rule of thumb.
+    """
+    ``E_zoh(T/N)`` and ``E_discrete(T/N)`` for N in ``steps`` and at the rule of thumb.
 
     Returns
     -------
     SamplingCurve
+
     """
     model = setup.model
     horizon = model.horizon
     norm = float(np.linalg.norm(model.A, 2))
     rule = RULE_OF_THUMB / norm if norm > 0 else math.inf
     rule_steps = max(1, math.ceil(horizon / rule - 1e-9)) if math.isfinite(rule) else 1
-    grid = sorted(set(int(s) for s in steps) | {rule_steps, setup.steps})
+    grid = sorted({int(s) for s in steps} | {rule_steps, setup.steps})
     zoh, discrete = [], []
     for count in grid:
         result = setup.solver.with_model(model.replace(sample_time=horizon / count)).min_energy(
@@ -1112,7 +1198,8 @@ def sampling_curve(setup, steps=SAMPLING_STEPS):
 
 
 def check_sampling(setup, curve=None):
-    """Check 7: the sampled energies against ``E_min`` and the paper's rule of thumb.
+    """
+    Check 7: the sampled energies against ``E_min`` and the paper's rule of thumb.
 
     Theorems tested: ZOH inputs are a subset of L^2, so ``E_zoh(dt) >= E_min``;
     nested grids (N divides N') give ``E_zoh(T/N') <= E_zoh(T/N)``; and by data
@@ -1124,6 +1211,7 @@ def check_sampling(setup, curve=None):
     list of Check
         'sampling_zoh' (value: ``E_zoh / E_min`` at the rule of thumb), 'sampling_discrete'
         (value: the largest ``E_discrete / E_zoh``).
+
     """
     curve = curve or sampling_curve(setup)
     e_min = curve.e_min
@@ -1158,7 +1246,7 @@ def check_sampling(setup, curve=None):
             detail=(f'largest E_discrete/E_zoh over {len(curve.steps)} sample times (data '
                     f'processing: the chain KL of an input is at most its continuous KL); '
                     f'smallest E_discrete/E_min = {below:.6f}'
-                    + (' (the chain KL falls below E_min)' if below < 1.0 else ''))))
+                    + (' (the chain KL falls below E_min)' if below < 1.0 - 1e-6 else ''))))
     else:
         checks.append(Check('sampling_discrete', True, math.nan, 1.0, number=7, relation='<=',
                             detail='not applicable: with an effort weight R the two discrete '
@@ -1171,7 +1259,8 @@ def check_sampling(setup, curve=None):
 
 @dataclass(frozen=True)
 class ValidationReport:
-    """All checks of one validation run.
+    """
+    All checks of one validation run.
 
     Attributes
     ----------
@@ -1183,6 +1272,7 @@ class ValidationReport:
     setup : ValidationSetup
     data : dict
         Material for plots: 'histograms' (check 1), 'sampling' (check 7), 'grid' (checks 2-3).
+
     """
 
     passed: bool
@@ -1193,7 +1283,7 @@ class ValidationReport:
     data: dict = field(default_factory=dict, repr=False, compare=False)
 
     def check(self, name):
-        """The check called ``name``."""
+        """Return the check called ``name``."""
         for item in self.checks:
             if item.name == name:
                 return item
@@ -1209,7 +1299,8 @@ class ValidationReport:
             'paths': self.paths, 'seed': self.seed,
             'p1': setup.target.p, 'q1': setup.target.q, 'p0': setup.baseline.p,
             'q0': setup.baseline.q, 'e_min': _finite(energy.e_min), 'r2': energy.r2,
-            'e_min_zoh': _finite(energy.e_min_zoh), 'e_min_discrete': _finite(energy.e_min_discrete),
+            'e_min_zoh': _finite(energy.e_min_zoh),
+            'e_min_discrete': _finite(energy.e_min_discrete),
             'horizon': setup.model.horizon, 'sample_time': setup.sample_time, 'steps': setup.steps,
             'threshold': setup.model.threshold, 'se_multiple': SE_MULTIPLE,
             'notes': list(setup.notes),
@@ -1220,7 +1311,7 @@ def _selected(checks):
     if checks is None:
         return tuple(CHECKS)
     try:
-        chosen = sorted(set(int(c) for c in checks))
+        chosen = sorted({int(c) for c in checks})
     except (TypeError, ValueError):
         raise ModelError('checks', f'expected check numbers 1-7, got {checks!r}') from None
     if not chosen or chosen[0] < 1 or chosen[-1] > len(CHECKS):
@@ -1231,8 +1322,8 @@ def _selected(checks):
 def _planned_costs(setup, chosen, fine_steps):
     """Path-steps per path that each check will simulate (for the progress fraction)."""
     steps = setup.steps
-    costs = {1: 2 * steps, 2: fine_steps,
-             3: (0 if 1 in chosen else steps) + (0 if 2 in chosen else fine_steps),
+    costs = {1: 3 * steps, 2: fine_steps,
+             3: (0 if 1 in chosen else 2 * steps) + (0 if 2 in chosen else fine_steps),
              4: 0.02 * steps, 5: (len(INTERVAL_LENGTHS) + 1) * steps,
              6: (RANDOM_DIRECTIONS + 5) * steps, 7: 0.02 * steps}
     return {c: max(costs[c], 0.01 * steps) for c in chosen}
@@ -1242,11 +1333,13 @@ def run_validation(solver, p1=None, q1=None, p0=None, q0=None, paths=DEFAULT_PAT
                    progress: Optional[Callable[[float, float, float], None]] = None,
                    should_stop: Optional[Callable[[], bool]] = None, checks=None,
                    hold_target=False):
-    """Run the selected checks (all seven by default) on one request.
+    """
+    Run the selected checks (all seven by default) on one request.
 
     Parameters
     ----------
     solver : Solver
+        Solver of the model to validate (its Gramian cache is reused).
     p1, q1, p0, q0 : float, optional
         As for :meth:`Solver.min_energy`; p0 (or q0) also sets the event threshold.
     paths : int
@@ -1256,13 +1349,16 @@ def run_validation(solver, p1=None, q1=None, p0=None, q0=None, paths=DEFAULT_PAT
     progress : callable, optional
         ``progress(fraction_done, running_estimate, running_se)`` after every chunk
         of paths: the fraction of the whole run and the running estimate of the
-        simulation in progress (with ``hold_target``, always the estimate of p1
-        under the ZOH plan, the last value being held after its simulation).
+        headline figure of the check in progress (check 1: p1 under the plan, also
+        while its no-control paths run).  With ``hold_target``, the p1 estimate of
+        check 1 is shown throughout, held at its final value after check 1.
     should_stop : callable, optional
         Checked between chunks and checks; when it returns True,
         :class:`montecarlo.Stopped` is raised with ``checks`` (those finished).
     checks : iterable of int, optional
         Subset of 1-7.
+    hold_target : bool
+        Report the p1 estimate of check 1 as the running estimate throughout.
 
     Returns
     -------
@@ -1274,6 +1370,7 @@ def run_validation(solver, p1=None, q1=None, p0=None, q0=None, paths=DEFAULT_PAT
         Bad input.
     Stopped
         On request by ``should_stop``.
+
     """
     paths = _check_paths(paths)
     chosen = _selected(checks)
@@ -1341,7 +1438,8 @@ def run_validation(solver, p1=None, q1=None, p0=None, q0=None, paths=DEFAULT_PAT
 
 @dataclass(frozen=True)
 class QuickValidation:
-    """The figures of checks 1-3 (the result of the node's ``~/validate`` action).
+    """
+    The figures of checks 1-3 (the result of the node's ``~/validate`` action).
 
     Probabilities are of ``{w^T X_T >= a}``; ``energy`` is ``E_min`` (continuous,
     dimensionless) and ``kl_estimate`` its Girsanov estimate from the fine-grid paths.
@@ -1371,7 +1469,8 @@ class QuickValidation:
 
 def validate_quick(solver, p1=None, q1=None, p0=None, q0=None, paths=DEFAULT_PATHS, seed=0,
                    progress=None, should_stop=None):
-    """Checks 1-3 only, returning the figures of the ``~/validate`` action result.
+    """
+    Run checks 1-3 only and return the figures of the ``~/validate`` action result.
 
     ``progress(fraction_done, p1_estimate, p1_se)`` reports the running estimate of
     p1 under the ZOH plan (held once that simulation is done).  Cancel by making
@@ -1380,6 +1479,7 @@ def validate_quick(solver, p1=None, q1=None, p0=None, q0=None, paths=DEFAULT_PAT
     Returns
     -------
     QuickValidation
+
     """
     report = run_validation(solver, p1=p1, q1=q1, p0=p0, q0=q0, paths=paths, seed=seed,
                             progress=progress, should_stop=should_stop, checks=(1, 2, 3),

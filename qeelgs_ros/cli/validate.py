@@ -1,0 +1,168 @@
+"""
+``qeelgs validate``: simulate the controlled system and compare with the engine.
+
+Runs the checks of :mod:`qeelgs_ros.engine.validation` on a parameter file and
+prints one line per check (value, expected, SE, PASS/FAIL), or one JSON object
+with ``--json``.  Exit code 0 when every check passes, 1 when one fails, 2 on
+bad input.  A progress bar goes to stderr when it is a terminal.
+"""
+
+import argparse
+import json
+import math
+import os
+import sys
+
+from tqdm import tqdm
+
+from . import options
+from .output import json_safe
+from ..engine import Solver
+from ..engine.config import load_model
+from ..engine.validation import CHECKS, DEFAULT_PATHS, run_validation, SE_MULTIPLE
+
+
+def count(text):
+    """Parse a positive integer; ``1e6`` is accepted (argparse type)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected a positive integer, got {text!r}') from None
+    if not (math.isfinite(value) and value.is_integer() and value >= 1):
+        raise argparse.ArgumentTypeError(f'expected a positive integer, got {text!r}')
+    return int(value)
+
+
+def seed_value(text):
+    """Parse a seed: an integer >= 0 (argparse type)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected an integer >= 0, got {text!r}') from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f'expected an integer >= 0, got {text!r}')
+    return value
+
+
+def check_list(text):
+    """Parse ``1,3,5`` into check numbers in 1-7 (argparse type)."""
+    try:
+        numbers = sorted({int(item) for item in text.split(',') if item.strip()})
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f'expected check numbers like 1,3,5, got {text!r}') from None
+    if not numbers or numbers[0] < 1 or numbers[-1] > len(CHECKS):
+        raise argparse.ArgumentTypeError(
+            f'check numbers must lie in 1-{len(CHECKS)}, got {text!r}')
+    return numbers
+
+
+class _Bar:
+    """A tqdm bar in percent on stderr; silent when stderr is not a terminal."""
+
+    def __init__(self, label):
+        self.bar = tqdm(total=100.0, desc=label, unit='%', file=sys.stderr, leave=False,
+                        disable=not sys.stderr.isatty(),
+                        bar_format='{desc}: {percentage:3.0f}%|{bar}| {elapsed}<{remaining} '
+                                   '{postfix}')
+
+    def __call__(self, fraction, estimate, se):
+        if math.isfinite(estimate):
+            self.bar.set_postfix_str(f'estimate {estimate:.6g} +- {se:.2g}', refresh=False)
+        self.bar.update(max(0.0, 100.0 * fraction - self.bar.n))
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.bar.close()
+        return False
+
+
+def _number(value, digits=8):
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return '-'
+    if isinstance(value, float) and math.isinf(value):
+        return 'inf'
+    return f'{value:.{digits}g}'
+
+
+def format_report(report, source, verbose=False):
+    """Return the human-readable lines of a :class:`ValidationReport`."""
+    setup = report.setup
+    energy = setup.energy
+    lines = [
+        f'Validation of {source}: p0 = {setup.baseline.p:.8g} -> p1 = {setup.target.p:.8g}, '
+        f'E_min = {_number(energy.e_min, 12)}, R_T^2 = {_number(energy.r2, 10)}',
+        f'  {report.paths} paths per simulation, seed {report.seed}, dt = '
+        f'{setup.sample_time:.6g} s (N = {setup.steps}), statistical checks pass within '
+        f'{SE_MULTIPLE:g} SE',
+    ]
+    lines.extend(f'  note: {note}' for note in setup.notes)
+    width = max(len(check.name) for check in report.checks)
+    lines.append(f'  #  {"check":<{width}}  {"value":>15}  {"expected":>17}  {"SE":>9}  result')
+    for check in report.checks:
+        expected = f'{check.relation} {_number(check.expected)}'
+        se = '-' if check.se is None else f'{check.se:.2e}'
+        verdict = 'PASS' if check.passed else 'FAIL'
+        lines.append(f'  {check.number}  {check.name:<{width}}  {_number(check.value):>15}  '
+                     f'{expected:>17}  {se:>9}  {verdict}')
+        if verbose or not check.passed:
+            lines.append(f'     {check.detail}')
+    failed = sum(not check.passed for check in report.checks)
+    total = len(report.checks)
+    lines.append(f'{"PASSED" if report.passed else "FAILED"}: {total - failed} of {total} checks '
+                 'passed')
+    return lines
+
+
+def validate(args):
+    """``qeelgs validate``; returns 0 (all checks pass), 1 (one fails) or 2 (via ModelError)."""
+    model = load_model(args.params, args.node_name)
+    solver = Solver(model)
+    with _Bar('validate') as bar:
+        report = run_validation(solver, p1=args.p1, q1=args.q1, p0=args.p0, q0=args.q0,
+                                paths=args.paths, seed=args.seed, progress=bar,
+                                checks=args.checks)
+    files = {}
+    if args.report:
+        # Imported here: matplotlib is needed only for reports.
+        from ..report import write_report
+        name = os.path.splitext(os.path.basename(args.params))[0]
+        with _Bar('report') as bar:
+            files = write_report(report, args.report, name=name, source=args.params,
+                                 progress=bar)
+    if args.json:
+        record = report.to_dict()
+        if files:
+            record['report'] = files
+        sys.stdout.write(json.dumps(json_safe(record), allow_nan=False) + '\n')
+    else:
+        sys.stdout.write('\n'.join(format_report(report, args.params, args.verbose)) + '\n')
+        if files:
+            sys.stdout.write(f'report written to {files["report"]}\n')
+    return 0 if report.passed else 1
+
+
+def register(subparsers, parent):
+    """Add the ``validate`` subcommand."""
+    text = 'Monte Carlo validation of the engine on the controlled stochastic system'
+    sub = subparsers.add_parser('validate', parents=[parent], help=text, description=text)
+    sub.add_argument('--params', required=True, metavar='FILE', help='ROS 2 parameter YAML')
+    sub.add_argument('--node-name', default='qeelgs',
+                     help='node section to read (default: qeelgs)')
+    options.add_target(sub)
+    options.add_baseline(sub)
+    sub.add_argument('--paths', type=count, default=DEFAULT_PATHS, metavar='N',
+                     help=f'simulated paths per simulation (default: {DEFAULT_PATHS})')
+    sub.add_argument('--seed', type=seed_value, default=0, metavar='S',
+                     help='random seed; the same seed gives the same numbers (default: 0)')
+    sub.add_argument('--checks', type=check_list, metavar='LIST',
+                     help='run only these checks, e.g. 1,3 (default: all: '
+                          + '; '.join(f'{k} {v}' for k, v in CHECKS.items()) + ')')
+    sub.add_argument('--json', action='store_true', help='print one JSON object')
+    sub.add_argument('--report', metavar='DIR',
+                     help='write report.md and PNG figures to DIR')
+    sub.add_argument('-v', '--verbose', action='store_true',
+                     help='print what each check compared (always shown for failures)')
+    sub.set_defaults(handler=validate)
