@@ -81,6 +81,13 @@ def effort_factor(B, Sigma, R=None, field='system.Sigma'):
                          '(B is too large for the noise level Sigma)') from None
     cutoff = math.sqrt(M_RANK_RTOL) * (singular[0] if singular.size else 0.0)
     rank = int(np.count_nonzero(singular > cutoff)) if singular.size and singular[0] > 0 else 0
+    with np.errstate(over='ignore', divide='ignore'):
+        representable = rank == 0 or (
+            math.isfinite(singular[0] ** 2) and math.isfinite(singular[rank - 1] ** -2.0))
+    if not representable:
+        raise ModelError('system.B', 'the effort weight B^T Sigma^-1 B is outside the '
+                         f'floating-point range (singular values of Sigma^-1/2 B from '
+                         f'{singular[rank - 1]:.3g} to {singular[0]:.3g}); rescale the input')
     right = right_t[:rank].T
     pinv = (right / singular[:rank] ** 2) @ right.T
     half = lower @ left[:, :rank]

@@ -51,9 +51,13 @@ def discretize_zoh(A, B, Sigma, sample_time):
     A = np.asarray(A, dtype=float)
     B = np.asarray(B, dtype=float)
     n, m = B.shape
+    # B_d is linear in B: exponentiate with B / scale, so that a large B does not force
+    # squarings that wash out A_d.
+    scale = float(np.abs(B).max()) if B.size else 0.0
+    scale = scale if scale > 0.0 else 1.0
     block = np.zeros((n + m, n + m))
     block[:n, :n] = A * sample_time
-    block[:n, n:] = B * sample_time
+    block[:n, n:] = (B / scale) * sample_time
     exp_block = scipy.linalg.expm(block)
-    return Discretization(A_d=exp_block[:n, :n], B_d=exp_block[:n, n:],
+    return Discretization(A_d=exp_block[:n, :n], B_d=exp_block[:n, n:] * scale,
                           Sigma_d=gramian(A, Sigma, sample_time), sample_time=sample_time)

@@ -152,9 +152,10 @@ def min_energy(gap, r2):
         return 0.0
     if r2 <= 0.0:
         return math.inf
-    return 0.5 * gap * gap / r2
+    ratio = gap / math.sqrt(r2)  # in this order so that gap^2 cannot overflow first
+    return 0.5 * ratio * ratio
 
 
 def quantile_reach(energy, r2):
     """Largest quantile shift ``sqrt(2 E R^2)`` an energy budget E buys."""
-    return math.sqrt(2.0 * energy * r2)
+    return math.sqrt(2.0) * math.sqrt(energy) * math.sqrt(r2)

@@ -158,7 +158,8 @@ class GramianCache:
         steps = steps_for(horizon, sample_time)
         self._check_span(horizon)
         with np.errstate(over='ignore', invalid='ignore', under='ignore'):
-            return self._sampled_gramians(sample_time, steps)
+            # N dt equals T to 1e-9 only: the chain uses dt = T / N, so that V_N is V_T.
+            return self._sampled_gramians(horizon / steps, steps)
 
     def _sampled_gramians(self, sample_time, steps):
         chain = discretize_zoh(self.A, self.B, self.Sigma, sample_time)
@@ -279,7 +280,11 @@ class Solver:
                 f'{min(error, 1.0):.1g}; shorten the horizon or choose another w')
         costate = grams.transition.T @ unit
         if model.P0 is not None:
-            variance += float(costate @ model.P0 @ costate)
+            with np.errstate(over='ignore', invalid='ignore'):
+                variance += float(costate @ model.P0 @ costate)
+            if not math.isfinite(variance):
+                raise ModelError('initial_state.P0', 'the terminal variance e^(AT) P0 e^(A^T T) '
+                                 f'exceeds the floating-point range on [0, {horizon!r}]')
         with np.errstate(over='ignore', invalid='ignore'):
             mean = float(costate @ model.x0)
             z0 = (mean - model.threshold / norm) / math.sqrt(variance)
@@ -472,7 +477,7 @@ class Solver:
         gap = quantile_gap(base, target)
         shift = gap * math.sqrt(terminal.variance)
         if mode == 'zoh':
-            gain, weight = sampled.gain_zoh, dt * self.cache.effort.weight
+            gain, weight = sampled.gain_zoh, chain.sample_time * self.cache.effort.weight
             gram, largest = sampled.W_zoh, sampled.W_zoh_max
         else:
             gain, weight = sampled.chain_effort.gain, sampled.chain_effort.weight
