@@ -20,7 +20,7 @@ import pytest
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 # Our own sources only: not .venv/ or colcon's build/, install/ and log/.
-SOURCES = ['qeelgs_ros', 'test', 'bench', 'scripts', 'launch', 'setup.py']
+SOURCES = ['qeelgs_ros', 'test', 'bench', 'tools', 'scripts', 'launch', 'setup.py']
 
 
 @pytest.mark.flake8
