@@ -11,6 +11,7 @@ import sys
 
 from . import offline
 from ..engine import ModelError
+from ..engine.threads import use_single_blas_thread
 
 #: Subcommand modules beyond the offline ones, imported when present.
 _PLUGINS = ('qeelgs_ros.cli.query', 'qeelgs_ros.cli.validate')
@@ -40,6 +41,7 @@ def main(argv=None):
     """Run ``qeelgs``; return the exit code."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    use_single_blas_thread()
     try:
         return args.handler(args)
     except ModelError as error:

@@ -19,6 +19,8 @@ import math
 import numpy as np
 import scipy.linalg
 
+from .threads import blas_threads_for
+
 #: Largest ``||A||_1 * tau`` on the Van Loan base interval before doubling.
 BASE_NORM = 0.5
 
@@ -85,6 +87,11 @@ def gramians(A, Qs, horizon):
 
     """
     A = np.asarray(A, dtype=float)
+    with blas_threads_for(A.shape[0]):
+        return _gramians(A, Qs, horizon)
+
+
+def _gramians(A, Qs, horizon):
     tau, doublings = _base_interval(A, horizon)
     transition = None
     grams = []
@@ -143,6 +150,11 @@ def discrete_gramians(F, Qs, steps):
     F = np.asarray(F, dtype=float)
     if steps < 1:
         raise ValueError('steps must be >= 1')
+    with blas_threads_for(F.shape[0]):
+        return _discrete_gramians(F, Qs, steps)
+
+
+def _discrete_gramians(F, Qs, steps):
     Q = np.stack([np.asarray(q, dtype=float) for q in Qs])
     stack = Q.copy()
     power = F.copy()

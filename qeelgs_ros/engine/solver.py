@@ -20,6 +20,7 @@ from .gramians import discrete_gramians, doublings, gramians
 from .model import (as_scalar, Model, ModelError, request_direction, request_horizon,
                     request_sample_time, steps_for)
 from .results import EnergyResult, PlanResult, ProbabilityResult, SnrResult
+from .threads import blas_threads_for
 
 #: A computed ``w^T G w`` is trusted when its estimated relative error
 #: ``(k + 1) eps lambda_max(G) |w|^2 / w^T G w`` (k doublings) is at most this.
@@ -106,7 +107,8 @@ class GramianCache:
         with self._lock:
             entry = table.get(key)
             if entry is None:
-                entry = build()
+                with blas_threads_for(self.A.shape[0]):
+                    entry = build()
                 table[key] = entry
                 if len(table) > self._size:
                     table.popitem(last=False)
@@ -491,8 +493,9 @@ class Solver:
                              f'(u^T W u = {w_gram_w:.3g} for u = w / |w| is not resolved from '
                              'zero)')
         else:
-            u, energy, realized = zoh_sequence(chain.A_d, chain.B_d, gain, weight, terminal.unit,
-                                               shift, w_gram_w, sampled.steps)
+            with blas_threads_for(self.model.state_dim):
+                u, energy, realized = zoh_sequence(chain.A_d, chain.B_d, gain, weight,
+                                                   terminal.unit, shift, w_gram_w, sampled.steps)
         return PlanResult(mode=mode, sample_time=dt, steps=sampled.steps, input_dim=u.shape[1],
                           u=u,
                           energy=energy, e_min=min_energy(gap, w_gram_w / terminal.variance),
