@@ -119,7 +119,8 @@ def as_vector(field, values, length=None, allow_empty=False):
         raise ModelError(field, f'expected {length} numbers, got {array.size}')
     if not np.isfinite(array).all():
         bad = int(np.flatnonzero(~np.isfinite(array))[0])
-        raise ModelError(field, f'entry {bad} is {array[bad]!r}; every entry must be finite')
+        raise ModelError(field,
+                         f'entry {bad} is {float(array[bad])!r}; every entry must be finite')
     return array
 
 

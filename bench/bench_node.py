@@ -1,0 +1,462 @@
+#!/usr/bin/env python3
+"""
+Benchmark of the ROS node: round-trip latency, throughput and command-stream jitter.
+
+Usage (from the repository root, after ``source scripts/env.sh``)::
+
+    python bench/bench_node.py            # full run, about a minute
+    python bench/bench_node.py --quick    # reduced repetitions, about 20 s
+
+Three measurements, in one run:
+
+* **Latency.**  ``~/compute_min_energy`` of the real node (drone model, its
+  Gramians cached) against a bare rclpy service of the same type whose
+  callback only sets ``success``, served the same way as the node serves its
+  scalar queries (its own process; the service on a node of its own, in a
+  reentrant callback group, spun by a SingleThreadedExecutor in a background
+  thread, :class:`qeelgs_ros.node.Spinner`).  One client node spins a
+  SingleThreadedExecutor in a background thread and calls ``Client.call``
+  (``call_async`` + an event) back to back.
+  The two servers are measured interleaved call by call (alternating which
+  goes first), so both see the same machine load; each rep gives p50 and p99
+  of its round trips per server, and the ratio node / bare is formed per rep
+  and summarized by median and min-max over the reps.
+* **Throughput.**  1, 4 and 8 concurrent clients, each a separate *process*
+  (its own context, executor and GIL) calling back to back for a fixed time
+  after a common start signal; requests per second summed over the clients.
+* **Jitter.**  An ExecutePlan goal at 100 Hz (dt = 10 ms); the gaps between
+  the DDS source timestamps of consecutive ``~/control_command`` messages are
+  compared with dt (p50, p99 and max of ``|gap - dt|``), and so are the gaps
+  of the receive timestamps.
+
+Every process uses ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a
+``ROS_DOMAIN_ID`` of this run (from the process id, not the inherited one).
+BLAS settings such as ``OPENBLAS_CORETYPE`` are reported, never changed.
+"""
+
+import json
+import os
+import shutil
+import signal
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+if ROOT not in sys.path:
+    sys.path.insert(0, ROOT)
+
+from bench import common  # noqa: E402 - needs ROOT on sys.path
+
+PARAMS = os.path.join(ROOT, 'config', 'drone_altitude.yaml')
+NODE = '/qeelgs'
+BARE = '/qeelgs_bench_bare'
+SERVICE = 'compute_min_energy'
+#: Target: p50 round trip of the node at most this many times the bare service's.
+TARGET_P50_RATIO = 1.15
+TIMEOUT = 30.0
+JITTER_DT = 0.01
+
+
+def _domain_id():
+    inherited = os.environ.get('ROS_DOMAIN_ID')
+    domain = 1 + (os.getpid() * 7919) % 101
+    if inherited and str(domain) == inherited:
+        domain = 1 + domain % 101
+    return str(domain)
+
+
+def _env(domain):
+    env = dict(os.environ)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    env['ROS_DOMAIN_ID'] = domain
+    env['PYTHONUNBUFFERED'] = '1'
+    return env
+
+
+def _start(command, env, log):
+    return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL, env=env, cwd=ROOT)
+
+
+def _stop(process, timeout=20.0):
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+    try:
+        return process.wait(timeout)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        return process.wait()
+
+
+def _node_command():
+    script = shutil.which('qeelgs_node')
+    command = [script] if script else [sys.executable, '-m', 'qeelgs_ros.node']
+    return command + ['--ros-args', '--params-file', PARAMS]
+
+
+def _percentiles(samples):
+    import numpy as np
+    values = np.asarray(samples, dtype=float)
+    return {'p50': float(np.percentile(values, 50)), 'p99': float(np.percentile(values, 99)),
+            'max': float(values.max()), 'mean': float(values.mean()), 'n': int(values.size)}
+
+
+# -- the bare service (run in its own process) ----------------------------------------------
+
+def serve_bare():
+    """Serve ``/qeelgs_bench_bare/compute_min_energy`` with a trivial callback until SIGINT."""
+    from qeelgs_interfaces.srv import ComputeMinEnergy
+    import rclpy
+    from rclpy.callback_groups import ReentrantCallbackGroup
+    from rclpy.executors import SingleThreadedExecutor
+
+    from qeelgs_ros.node import Spinner
+
+    def trivial(request, response):
+        response.success = True
+        return response
+
+    rclpy.init()
+    node = rclpy.create_node(BARE.lstrip('/'))
+    node.create_service(ComputeMinEnergy, f'~/{SERVICE}', trivial,
+                        callback_group=ReentrantCallbackGroup())
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    spinner = Spinner(executor, node, 'bare-queries')
+    try:
+        while rclpy.ok():
+            time.sleep(0.1)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        spinner.stop()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+# -- one load client (run in its own process) ------------------------------------------------
+
+class _Client:
+    """A client node with a SingleThreadedExecutor spinning in a background thread."""
+
+    def __init__(self, name, context=None):
+        import rclpy
+        from rclpy.executors import SingleThreadedExecutor
+
+        from qeelgs_ros.node import Spinner
+        self.node = rclpy.create_node(name, context=context, start_parameter_services=False,
+                                      enable_rosout=False)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.spinner = Spinner(self.executor, self.node, name)
+
+    def service(self, name):
+        from qeelgs_interfaces.srv import ComputeMinEnergy
+        client = self.node.create_client(ComputeMinEnergy, name)
+        deadline = time.monotonic() + TIMEOUT
+        while not client.service_is_ready():
+            if time.monotonic() > deadline:
+                raise TimeoutError(f'{name} is not available')
+            time.sleep(0.01)
+        return client
+
+    def close(self):
+        self.spinner.stop()
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+def _request():
+    from qeelgs_interfaces.srv import ComputeMinEnergy
+    return ComputeMinEnergy.Request(p1=0.9, p0=0.7)
+
+
+def load_client(service, duration):
+    """Wait for 'go' on stdin, call ``service`` back to back for ``duration`` s; print counts."""
+    import rclpy
+    rclpy.init(args=[])
+    client = _Client(f'qeelgs_bench_load_{os.getpid()}')
+    try:
+        target = client.service(service)
+        request = _request()
+        for _ in range(20):
+            target.call(request, timeout_sec=TIMEOUT)
+        print('ready', flush=True)
+        sys.stdin.readline()
+        count = errors = 0
+        start = time.perf_counter()
+        end = start + duration
+        while time.perf_counter() < end:
+            response = target.call(request, timeout_sec=TIMEOUT)
+            if response is not None and response.success:
+                count += 1
+            else:
+                errors += 1
+        elapsed = time.perf_counter() - start
+        print(json.dumps({'count': count, 'errors': errors, 'elapsed_s': elapsed}), flush=True)
+    finally:
+        client.close()
+        rclpy.try_shutdown()
+    return 0
+
+
+# -- measurements ----------------------------------------------------------------------------
+
+def _latency(client, reps, calls):
+    targets = {'node': client.service(f'{NODE}/{SERVICE}'),
+               'bare': client.service(f'{BARE}/{SERVICE}')}
+    request = _request()
+    for target in targets.values():
+        for _ in range(100):
+            if target.call(request, timeout_sec=TIMEOUT) is None:
+                raise TimeoutError('warm-up call timed out')
+    per_rep = {name: [] for name in targets}
+    order = list(targets)
+    for rep in range(reps):
+        times = {name: [] for name in targets}
+        for index in range(calls):
+            # Call by call, in alternating order: both servers see the same machine load.
+            for name in order[index % 2:] + order[:index % 2]:
+                start = time.perf_counter()
+                response = targets[name].call(request, timeout_sec=TIMEOUT)
+                times[name].append(time.perf_counter() - start)
+                if response is None or not response.success:
+                    raise RuntimeError(f'{name}: call failed')
+        for name in targets:
+            per_rep[name].append(_percentiles(times[name]))
+    out = {}
+    for name, stats in per_rep.items():
+        out[name] = {'p50_s': common.summarize([s['p50'] for s in stats]),
+                     'p99_s': common.summarize([s['p99'] for s in stats]),
+                     'mean_s': common.summarize([s['mean'] for s in stats])}
+    out['ratio_p50'] = common.summarize([a['p50'] / b['p50']
+                                         for a, b in zip(per_rep['node'], per_rep['bare'])])
+    out['ratio_p99'] = common.summarize([a['p99'] / b['p99']
+                                         for a, b in zip(per_rep['node'], per_rep['bare'])])
+    out['reps'], out['calls_per_rep'] = reps, calls
+    return out
+
+
+def _throughput(service, clients, duration, env):
+    command = [sys.executable, os.path.abspath(__file__), '--load-client', service,
+               '--duration', repr(duration)]
+    processes = [subprocess.Popen(command, stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                  stderr=subprocess.DEVNULL, env=env, cwd=ROOT, text=True)
+                 for _ in range(clients)]
+    try:
+        for process in processes:
+            line = process.stdout.readline().strip()
+            if line != 'ready':
+                raise RuntimeError(f'load client did not start ({line!r})')
+        for process in processes:
+            process.stdin.write('go\n')
+            process.stdin.flush()
+        reports = []
+        for process in processes:
+            out, _ = process.communicate(timeout=duration + TIMEOUT)
+            reports.append(json.loads(out.strip().splitlines()[-1]))
+    finally:
+        for process in processes:
+            if process.poll() is None:
+                process.kill()
+                process.wait()
+    rate = sum(r['count'] / r['elapsed_s'] for r in reports)
+    return {'clients': clients, 'requests_per_s': rate,
+            'requests': sum(r['count'] for r in reports),
+            'errors': sum(r['errors'] for r in reports), 'duration_s': duration,
+            'per_client_per_s': [r['count'] / r['elapsed_s'] for r in reports]}
+
+
+def _throughput_row(server, service, clients, duration, env):
+    """One throughput measurement; a failure is recorded, not raised."""
+    try:
+        row = _throughput(service, clients, duration, env)
+    except (RuntimeError, TimeoutError, ValueError, IndexError,
+            subprocess.TimeoutExpired) as error:
+        row = {'clients': clients, 'requests_per_s': float('nan'),
+               'error': f'{type(error).__name__}: {error}'}
+    row['server'] = server
+    return row
+
+
+def _wait(future, timeout=TIMEOUT):
+    """Wait for an rclpy future completed by the spinning thread; return its result."""
+    done = threading.Event()
+    future.add_done_callback(lambda _: done.set())
+    if not future.done() and not done.wait(timeout):
+        raise TimeoutError(f'no answer within {timeout} s')
+    return future.result()
+
+
+def _jitter(client, horizon):
+    from qeelgs_interfaces.action import ExecutePlan
+    from rclpy.action import ActionClient
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float64MultiArray
+
+    stamps = []
+
+    def on_command(msg, info):
+        stamps.append((info['source_timestamp'], info['received_timestamp']))
+
+    subscription = client.node.create_subscription(
+        Float64MultiArray, f'{NODE}/control_command', on_command,
+        QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    action = ActionClient(client.node, ExecutePlan, f'{NODE}/execute_plan')
+    try:
+        if not action.wait_for_server(timeout_sec=TIMEOUT):
+            raise TimeoutError('execute_plan is not available')
+        time.sleep(0.5)  # let the subscription match
+        goal = ExecutePlan.Goal(p1=0.9, p0=0.7, horizon=horizon, sample_time=JITTER_DT)
+        # Sent from the spinning thread: rclpy's ActionClient records a request's
+        # future only after sending it (no lock), so a fast answer could be dropped.
+        handle = _wait(_wait(client.executor.create_task(action.send_goal_async, goal)))
+        result = _wait(_wait(client.executor.create_task(handle.get_result_async)),
+                       horizon + TIMEOUT)
+        steps = result.result.steps_published
+        deadline = time.monotonic() + 2.0
+        while len(stamps) < steps and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        action.destroy()
+        client.node.destroy_subscription(subscription)
+    out = {'dt_s': JITTER_DT, 'steps': steps, 'received': len(stamps)}
+    for index, label in ((0, 'source'), (1, 'received')):
+        times = [s[index] * 1e-9 for s in stamps]
+        errors = [abs(b - a - JITTER_DT) for a, b in zip(times, times[1:])]
+        out[f'{label}_gap_error_s'] = _percentiles(errors) if errors else None
+    return out
+
+
+def run(quick=False):
+    """
+    Run the node benchmark; return a JSON-able record.
+
+    Parameters
+    ----------
+    quick : bool
+        Fewer repetitions, shorter loads, 1 and 4 clients only.
+
+    Returns
+    -------
+    dict
+        ``latency``, ``throughput``, ``jitter``, ``targets``, ``rows``, ``summary``,
+        ``environment``.
+
+    """
+    reps, calls = (3, 150) if quick else (7, 500)
+    levels = (1, 4) if quick else (1, 4, 8)
+    duration = 1.5 if quick else 4.0
+    horizon = 1.0 if quick else 3.0
+    domain = _domain_id()
+    env = _env(domain)
+    names = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')
+    saved = {key: os.environ.get(key) for key in names}
+    os.environ.update({'ROS_DOMAIN_ID': domain, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'})
+    logs = tempfile.TemporaryDirectory(prefix='qeelgs_bench_node_')
+    node_log = open(os.path.join(logs.name, 'node.log'), 'wb')
+    bare_log = open(os.path.join(logs.name, 'bare.log'), 'wb')
+    node = _start(_node_command(), env, node_log)
+    bare = _start([sys.executable, os.path.abspath(__file__), '--bare-server'], env, bare_log)
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
+    context = Context()
+    rclpy.init(args=[], context=context, signal_handler_options=SignalHandlerOptions.NO)
+    client = None
+    try:
+        client = _Client(f'qeelgs_bench_{os.getpid()}', context=context)
+        latency = _latency(client, reps, calls)
+        servers = (('node', NODE),) if quick else (('node', NODE), ('bare', BARE))
+        throughput = [_throughput_row(server, f'{prefix}/{SERVICE}', k, duration, env)
+                      for server, prefix in servers for k in levels]
+        jitter = _jitter(client, horizon)
+    finally:
+        if client is not None:
+            client.close()
+        rclpy.try_shutdown(context=context)
+        codes = {'node': _stop(node), 'bare': _stop(bare)}
+        node_log.close()
+        bare_log.close()
+        logs.cleanup()
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+
+    ratio = latency['ratio_p50']['median']
+    four = next((r['requests_per_s'] for r in throughput
+                 if r['clients'] == 4 and r['server'] == 'node'), None)
+    targets = [common.target(
+        'node_p50_ratio', 'p50 round trip of ~/compute_min_energy (cached) / bare rclpy service',
+        ratio, TARGET_P50_RATIO, 'ratio',
+        basis=f'median over {reps} reps of {calls} calls to each, interleaved call by call')]
+    rows = []
+    for name in ('node', 'bare'):
+        rows.append({'measure': f'round trip, {name}', 'p50_ms': latency[name]['p50_s']['median']
+                     * 1e3, 'p99_ms': latency[name]['p99_s']['median'] * 1e3})
+    rows.append({'measure': 'ratio node / bare', 'p50_ms': ratio,
+                 'p99_ms': latency['ratio_p99']['median']})
+    for row in throughput:
+        rows.append({'measure': f"{row['server']}, {row['clients']} client process(es)",
+                     'requests_per_s': row['requests_per_s']})
+    source = jitter.get('source_gap_error_s') or {}
+    rows.append({'measure': f'command stream at {1 / JITTER_DT:g} Hz, |gap - dt| (source stamps)',
+                 'p50_ms': source.get('p50', float('nan')) * 1e3,
+                 'p99_ms': source.get('p99', float('nan')) * 1e3,
+                 'max_ms': source.get('max', float('nan')) * 1e3})
+    summary = (f'p50 round trip {latency["node"]["p50_s"]["median"] * 1e3:.3f} ms (node) vs '
+               f'{latency["bare"]["p50_s"]["median"] * 1e3:.3f} ms (bare), ratio {ratio:.3f} '
+               f'(min {latency["ratio_p50"]["min"]:.3f}, max {latency["ratio_p50"]["max"]:.3f}; '
+               f'target <= {TARGET_P50_RATIO}); '
+               + (f'{four:.0f} requests/s with 4 client processes; ' if four else '')
+               + f'command stream at 100 Hz: p99 |gap - dt| {source.get("p99", 0) * 1e3:.3f} ms')
+    env_record = common.environment()
+    return {
+        'summary': summary,
+        'targets': targets,
+        'rows': rows,
+        'latency': latency,
+        'throughput': throughput,
+        'throughput_clients_are': 'processes',
+        'jitter': jitter,
+        'executor': ('servers: the queries on a node of their own spun by a '
+                     'SingleThreadedExecutor (the qeelgs node and the bare service alike); '
+                     'client: SingleThreadedExecutor in a background thread'),
+        'openblas_coretype': env_record['env'].get('OPENBLAS_CORETYPE'),
+        'exit_codes': codes,
+        'ros_domain_id': domain,
+        'environment': env_record,
+        'statistics': 'median and min-max over repetitions',
+        'python_statistics_version': statistics.__name__,
+    }
+
+
+def main(argv=None):
+    """Command line: the benchmark, or one of its helper processes."""
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ['--bare-server']:
+        return serve_bare()
+    if argv[:1] == ['--load-client']:
+        return load_client(argv[1], float(argv[argv.index('--duration') + 1]))
+    quick = '--quick' in argv
+    record = run(quick=quick)
+    print(record['summary'])
+    for row in record['rows']:
+        print('  ' + ', '.join(f'{k} {v:.4g}' if isinstance(v, float) else f'{k} {v}'
+                               for k, v in row.items()))
+    coretype = record['openblas_coretype']
+    print(f'OPENBLAS_CORETYPE={coretype}' if coretype else 'OPENBLAS_CORETYPE not set')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

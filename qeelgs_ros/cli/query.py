@@ -1,0 +1,166 @@
+"""
+``qeelgs query energy|snr|probability|plan``: the offline questions, asked of a running node.
+
+The options are those of the offline subcommands (without ``--params``) plus
+``--node`` (default ``/qeelgs``) and ``--timeout``.  The output has the keys
+and values of the offline command's output, so the two can be diffed.
+
+Exit codes: 0 answered (an infeasible energy is an answer, ``feasible:
+false``), 2 the node refused the request (its message on stderr, one line),
+1 no answer within the timeout.
+
+rclpy is imported inside the handler only: the offline subcommands work
+without ROS.
+"""
+
+import os
+import sys
+import threading
+import time
+
+from . import options
+from .output import emit, write_csv
+
+#: kind -> (service type name, service name, help text).
+SERVICES = {
+    'energy': ('ComputeMinEnergy', 'compute_min_energy', 'minimal energy from p0 to p1'),
+    'snr': ('ComputeSnr', 'compute_snr', 'controllability-to-noise ratio R_T^2'),
+    'probability': ('ComputeProbability', 'compute_probability',
+                    'probabilities reachable with an energy budget'),
+    'plan': ('PlanTrajectory', 'plan_trajectory', 'optimal zero-order-hold command sequence'),
+}
+#: Default wait for the service and its answer [s].
+DEFAULT_TIMEOUT = 5.0
+
+
+def _number(value):
+    return 0.0 if value is None else float(value)
+
+
+def build_request(kind, args, request_type):
+    """Return the service request for ``args``; an option left out is 0 or empty (configured)."""
+    request = request_type()
+    fields = request.get_fields_and_field_types()
+    for name in ('p1', 'q1', 'p0', 'q0', 'horizon', 'energy', 'sample_time'):
+        if name in fields:
+            setattr(request, name, _number(getattr(args, name, None)))
+    if 'w' in fields:
+        request.w = [float(x) for x in (args.w or [])]
+    if kind == 'plan':
+        request.mode = args.mode or ''
+        request.publish = bool(args.publish)
+    return request
+
+
+def node_name(text):
+    """Return a fully qualified node name: ``qeelgs`` -> ``/qeelgs``."""
+    text = text.strip().rstrip('/')
+    return text if text.startswith('/') else '/' + text
+
+
+def call_service(srv_type, name, request, timeout):
+    """
+    Call ``name`` once from a short-lived node; return the response, or None on a timeout.
+
+    The node has its own context and no signal handlers (Ctrl-C raises
+    KeyboardInterrupt here as usual); an executor spins it in a background
+    thread (``spin_once`` in a loop, stopped by a flag before the executor is
+    shut down) while this thread waits for the future.
+    """
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.signals import SignalHandlerOptions
+
+    context = Context()
+    rclpy.init(args=[], context=context, signal_handler_options=SignalHandlerOptions.NO)
+    node = executor = thread = None
+    stop = threading.Event()
+
+    def spin():
+        while not stop.is_set() and context.ok():
+            executor.spin_once(timeout_sec=0.5)
+
+    try:
+        node = rclpy.create_node(f'qeelgs_query_{os.getpid()}', context=context,
+                                 start_parameter_services=False, enable_rosout=False)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        wakeup = node.create_guard_condition(lambda: None)
+        thread = threading.Thread(target=spin, daemon=True)
+        thread.start()
+        client = node.create_client(srv_type, name)
+        deadline = time.monotonic() + timeout
+        while not client.service_is_ready():
+            if time.monotonic() >= deadline:
+                return None
+            time.sleep(0.01)
+        return client.call(request, timeout_sec=max(deadline - time.monotonic(), 0.1))
+    finally:
+        stop.set()
+        if thread is not None:
+            wakeup.trigger()
+            thread.join(5.0)
+        if executor is not None:
+            executor.shutdown()
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+
+def _handler(kind):
+    def run(args):
+        from qeelgs_interfaces import srv
+
+        from .. import conversions
+        type_name, service, _ = SERVICES[kind]
+        srv_type = getattr(srv, type_name)
+        name = f'{node_name(args.node)}/{service}'
+        response = call_service(srv_type, name, build_request(kind, args, srv_type.Request),
+                                args.timeout)
+        if response is None:
+            sys.stderr.write(f'qeelgs query {kind}: error: no answer from {name} within '
+                             f'{args.timeout:g} s (is the node running, on the same '
+                             'ROS_DOMAIN_ID?)\n')
+            return 1
+        if not response.success:
+            message = ' '.join(response.message.split())
+            sys.stderr.write(f'qeelgs query {kind}: error: {message}\n')
+            return 2
+        energy = getattr(args, 'energy', None)
+        record = conversions.record_from_response(kind, response, energy=energy)
+        if kind == 'plan' and args.csv:
+            write_csv(args.csv, response.trajectory.sample_time,
+                      conversions.trajectory_rows(response.trajectory))
+        emit(kind, record, args.json, skip=('u',) if kind == 'plan' and not args.json else ())
+        return 0
+    run.__doc__ = f'``qeelgs query {kind}``: {SERVICES[kind][2]}, answered by the node.'
+    return run
+
+
+def register(subparsers, parent):
+    """Add ``query`` with its four kinds to ``subparsers``; ``parent`` holds the common options."""
+    text = 'ask a running qeelgs node (the offline questions, answered online)'
+    query = subparsers.add_parser('query', parents=[parent], help=text, description=text)
+    kinds = query.add_subparsers(dest='kind', metavar='KIND', required=True)
+    adders = {
+        'energy': (options.add_target, options.add_baseline),
+        'snr': (),
+        'probability': (options.add_energy, options.add_baseline),
+        'plan': (options.add_target, options.add_baseline, options.add_plan),
+    }
+    for kind, (_, _, help_text) in SERVICES.items():
+        sub = kinds.add_parser(kind, parents=[parent], help=help_text, description=help_text)
+        sub.add_argument('--node', default='/qeelgs',
+                         help='fully qualified name of the node (default: /qeelgs)')
+        sub.add_argument('--timeout', type=options.number, default=DEFAULT_TIMEOUT,
+                         metavar='S', help='wait for the service and its answer [s] '
+                                           f'(default: {DEFAULT_TIMEOUT:g})')
+        for add in adders[kind]:
+            add(sub)
+        options.add_query(sub)
+        if kind == 'plan':
+            sub.add_argument('--csv', metavar='FILE', help='also write the sequence as CSV')
+            sub.add_argument('--publish', action='store_true',
+                             help='the node also publishes the plan on ~/control_trajectory')
+        sub.set_defaults(handler=_handler(kind))

@@ -1,0 +1,267 @@
+#!/usr/bin/env python3
+"""
+Demo of the qeelgs node (``make demo``).
+
+Starts ``qeelgs_node`` on ``config/drone_altitude.yaml`` in a subprocess,
+asks every service the paper's drone question (p0 = 0.7 -> p1 = 0.9), runs an
+ExecutePlan goal while collecting the ZOH commands, runs a small Monte Carlo
+validation, and compares every number with the engine run offline in this
+process.  Then the node is stopped with SIGINT.
+
+DDS discovery stays on the loopback interface
+(``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) and the demo picks its own
+``ROS_DOMAIN_ID`` (from its process id) unless one is set.  Exit code 0 when
+the node answered and online and offline agree, 1 otherwise.
+"""
+
+import math
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+PARAMS = os.path.join(ROOT, 'config', 'drone_altitude.yaml')
+TIMEOUT = 30.0
+
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 101))
+if ROOT not in sys.path:
+    sys.path.insert(0, ROOT)
+
+
+def start_node(log):
+    """Start the node subprocess; its output goes to ``log``."""
+    script = shutil.which('qeelgs_node')
+    command = [script] if script else [sys.executable, '-m', 'qeelgs_ros.node']
+    command += ['--ros-args', '--params-file', PARAMS]
+    return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL, env=dict(os.environ), cwd=ROOT)
+
+
+def wait_future(future, timeout=TIMEOUT):
+    """Wait for an rclpy future completed by the spinning thread; return its result."""
+    done = threading.Event()
+    future.add_done_callback(lambda _: done.set())
+    if not future.done() and not done.wait(timeout):
+        raise TimeoutError(f'no answer within {timeout} s')
+    return future.result()
+
+
+class Client:
+    """A node spinning in a background thread, calling the qeelgs node."""
+
+    def __init__(self, rclpy):
+        from rclpy.executors import SingleThreadedExecutor
+
+        from qeelgs_ros.node import Spinner
+        self.node = rclpy.create_node('qeelgs_demo')
+        self.executor = SingleThreadedExecutor()
+        self.executor.add_node(self.node)
+        self.spinner = Spinner(self.executor, self.node, 'qeelgs-demo')
+
+    def call(self, srv_type, name, request):
+        """Call ``/qeelgs/<name>``; wait for the server first."""
+        client = self.node.create_client(srv_type, f'/qeelgs/{name}')
+        deadline = time.monotonic() + TIMEOUT
+        while not client.service_is_ready():
+            if time.monotonic() > deadline:
+                raise TimeoutError(f'/qeelgs/{name} is not available')
+            time.sleep(0.02)
+        response = client.call(request, timeout_sec=TIMEOUT)
+        if response is None:
+            raise TimeoutError(f'no answer from /qeelgs/{name}')
+        return response
+
+    def in_spin_thread(self, function, *args, **kwargs):
+        """
+        Call ``function`` in the spinning thread; return its result.
+
+        rclpy's ActionClient records a request's future only after sending it,
+        without a lock, so an immediate answer could be dropped if the spinning
+        thread handled it first; sending from that thread avoids it.
+        """
+        return wait_future(self.executor.create_task(function, *args, **kwargs))
+
+    def close(self):
+        """Stop spinning, shut the executor down and destroy the node."""
+        self.spinner.stop()
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+def compare(rows, label, online, offline):
+    """Record one online/offline pair; return whether they are equal."""
+    same = online == offline or (isinstance(online, float) and isinstance(offline, float)
+                                 and math.isnan(online) and math.isnan(offline))
+    rows.append((label, online, offline, same))
+    return same
+
+
+def execute_plan(client, goal_type, goal):
+    """Run an ExecutePlan goal; return (status, result, commands, feedback count)."""
+    from rclpy.action import ActionClient
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float64MultiArray
+    commands, feedback = [], []
+    subscription = client.node.create_subscription(
+        Float64MultiArray, '/qeelgs/control_command', lambda msg: commands.append(list(msg.data)),
+        QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    action = ActionClient(client.node, goal_type, '/qeelgs/execute_plan')
+    try:
+        if not action.wait_for_server(timeout_sec=TIMEOUT):
+            raise TimeoutError('/qeelgs/execute_plan is not available')
+        time.sleep(0.3)  # let the command subscription match
+        handle = wait_future(client.in_spin_thread(
+            action.send_goal_async, goal,
+            feedback_callback=lambda msg: feedback.append(msg.feedback)))
+        response = wait_future(client.in_spin_thread(handle.get_result_async))
+        deadline = time.monotonic() + 2.0
+        while len(commands) < response.result.steps_published and time.monotonic() < deadline:
+            time.sleep(0.01)
+        return response.status, response.result, commands, len(feedback)
+    finally:
+        action.destroy()
+        client.node.destroy_subscription(subscription)
+
+
+def run_validation(client, goal_type, goal):
+    """Run a Validate goal; return (status, result)."""
+    from rclpy.action import ActionClient
+    action = ActionClient(client.node, goal_type, '/qeelgs/validate')
+    try:
+        if not action.wait_for_server(timeout_sec=TIMEOUT):
+            raise TimeoutError('/qeelgs/validate is not available')
+        handle = wait_future(client.in_spin_thread(action.send_goal_async, goal))
+        response = wait_future(client.in_spin_thread(handle.get_result_async), timeout=120.0)
+        return response.status, response.result
+    finally:
+        action.destroy()
+
+
+def status_name(status):
+    """Return the name of an action goal status (``SUCCEEDED``, ``CANCELED``, ...)."""
+    from action_msgs.msg import GoalStatus
+    names = {getattr(GoalStatus, n): n[len('STATUS_'):] for n in dir(GoalStatus)
+             if n.startswith('STATUS_')}
+    return names.get(status, str(status))
+
+
+def main():
+    """Run the demo; return the exit code."""
+    import numpy as np
+    from qeelgs_interfaces.action import ExecutePlan, Validate
+    from qeelgs_interfaces.srv import (ComputeMinEnergy, ComputeProbability, ComputeSnr,
+                                       PlanTrajectory)
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+
+    from qeelgs_ros.engine import Solver
+    from qeelgs_ros.engine.config import load_model
+
+    print(f'qeelgs demo: node on {os.path.relpath(PARAMS, ROOT)}, '
+          f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}, discovery on localhost")
+    log = tempfile.NamedTemporaryFile(prefix='qeelgs_demo_node_', suffix='.log', delete=False)
+    process = start_node(log)
+    rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
+    client = Client(rclpy)
+    offline = Solver(load_model(PARAMS))
+    rows = []
+    ok = True
+    try:
+        energy = client.call(ComputeMinEnergy, 'compute_min_energy',
+                             ComputeMinEnergy.Request(p1=0.9, p0=0.7))
+        expected = offline.min_energy(p1=0.9, p0=0.7)
+        ok &= energy.success
+        for name in ('e_min', 'e_min_zoh', 'e_min_discrete', 'r2', 'beta', 'z_gap'):
+            ok &= compare(rows, f'energy.{name}', getattr(energy, name), getattr(expected, name))
+
+        snr = client.call(ComputeSnr, 'compute_snr', ComputeSnr.Request())
+        expected = offline.snr()
+        ok &= snr.success
+        for name in ('r2', 'w_wc_w', 'w_v_w'):
+            ok &= compare(rows, f'snr.{name}', getattr(snr, name), getattr(expected, name))
+
+        budget = energy.e_min
+        probability = client.call(ComputeProbability, 'compute_probability',
+                                  ComputeProbability.Request(energy=budget, p0=0.7))
+        expected = offline.probability_at_energy(budget, p0=0.7)
+        ok &= probability.success
+        for name in ('p1_max', 'p1_min', 'q1_max'):
+            ok &= compare(rows, f'probability.{name}', getattr(probability, name),
+                          getattr(expected, name))
+
+        plan = client.call(PlanTrajectory, 'plan_trajectory',
+                           PlanTrajectory.Request(p1=0.9, p0=0.7, publish=True))
+        expected = offline.plan(p1=0.9, p0=0.7)
+        ok &= plan.success
+        ok &= compare(rows, 'plan.energy', plan.trajectory.energy, expected.energy)
+        ok &= compare(rows, 'plan.u (all rows equal)',
+                      bool(np.array_equal(np.asarray(plan.trajectory.u), expected.u.ravel())),
+                      True)
+
+        status, result, commands, feedback = execute_plan(
+            client, ExecutePlan, ExecutePlan.Goal(p1=0.9, p0=0.7))
+        ok &= result.success and len(commands) == expected.steps
+        ok &= compare(rows, 'execute_plan commands == plan.u',
+                      bool(np.array_equal(np.array(commands), expected.u)), True)
+
+        v_status, validation = run_validation(client, Validate,
+                                              Validate.Goal(p1=0.9, p0=0.7, paths=20000, seed=1))
+        ok &= validation.success
+    except TimeoutError as error:
+        print(f'qeelgs demo: error: {error}', file=sys.stderr)
+        ok = False
+        status = result = validation = None
+    finally:
+        client.close()
+        rclpy.try_shutdown()
+        if process.poll() is None:
+            process.send_signal(signal.SIGINT)
+        try:
+            code = process.wait(20)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            code = process.wait()
+        log.close()
+
+    print()
+    print('The drone altitude gate, p0 = 0.7 -> p1 = 0.9 (ERRATA 1: E_min = 1.1465554336...)')
+    if result is not None:
+        print(f'  E_min (continuous)      {energy.e_min:.12g}')
+        print(f'  E_min (ZOH, dt = 0.1 s) {energy.e_min_zoh:.12g}')
+        print(f'  R_T^2                   {energy.r2:.12g}')
+        print(f'  with a budget of E_min  p1 in [{probability.p1_min:.6g}, '
+              f'{probability.p1_max:.6g}]')
+        print(f'  plan                    {plan.trajectory.steps} steps, first command '
+              f'{plan.trajectory.u[0]:.6g}, last {plan.trajectory.u[-1]:.6g}')
+        print(f'  execute_plan            {status_name(status)}, {result.message}, '
+              f'{len(commands)} commands and {feedback} feedback messages received')
+        if validation is not None:
+            print(f'  validate (20000 paths)  {validation.message}; p1 estimate '
+                  f'{validation.p1_estimate:.4f} +- {validation.p1_se:.4f} '
+                  f'(expected {validation.p1_expected:.4f}), {status_name(v_status)}')
+    print()
+    print('Online (node) against offline (engine in this process):')
+    width = max((len(label) for label, *_ in rows), default=10)
+    for label, online, offline_value, same in rows:
+        print(f'  {label:<{width}}  {online!r:>22}  {offline_value!r:>22}  '
+              f'{"equal" if same else "DIFFERENT"}')
+    agree = all(same for *_, same in rows)
+    print(f'  {"all equal" if agree and rows else "mismatch"}: {len(rows)} numbers compared')
+    print()
+    success = ok and agree and code == 0
+    if success:
+        os.unlink(log.name)
+        print(f'node stopped with SIGINT, exit code {code}')
+    else:
+        print(f'node stopped with SIGINT, exit code {code}; its log: {log.name}')
+    return 0 if success else 1
+
+
+if __name__ == '__main__':
+    sys.exit(main())
