@@ -131,6 +131,26 @@ class NodeProcess:
             shutil.rmtree(self._dir, ignore_errors=True)
 
 
+#: Words that must not appear in a node's log after a test module.
+LOG_ALARMS = ('Traceback', 'terminate called', 'internal error', 'Segmentation fault')
+
+
+def serve(config=DRONE):
+    """
+    Run a node subprocess on ``config`` for a module-scoped fixture (``yield from``).
+
+    On teardown the node must stop with exit code 0 and a log free of
+    :data:`LOG_ALARMS`.
+    """
+    process = NodeProcess(config)
+    yield process
+    code = process.stop()
+    stderr = process.stderr()
+    process.cleanup()
+    assert code == 0, stderr
+    assert not [word for word in LOG_ALARMS if word in stderr], stderr
+
+
 def wait_future(future, timeout=TIMEOUT):
     """Wait for an rclpy future completed by another thread; return its result."""
     done = threading.Event()

@@ -30,18 +30,6 @@ def approx(expected, rel=0.0, abs=0.0):  # noqa: A002 (same keyword as pytest.ap
     return pytest.approx(expected, rel=rel, abs=abs)
 
 
-@pytest.fixture(autouse=True, scope='module')
-def single_threaded_blas():
-    """Run BLAS on one thread: for tiny matrices threads only contend (10x slower under load)."""
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:
-        yield
-        return
-    with threadpool_limits(limits=1, user_api='blas'):
-        yield
-
-
 def create(base=VALID, **changes):
     return Model.create(**dict(base, **changes))
 

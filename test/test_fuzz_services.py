@@ -18,7 +18,7 @@ import sys
 import time
 
 from hypothesis import given, HealthCheck, settings, strategies as st
-from node_harness import DRONE, NodeProcess, RosClient
+from node_harness import DRONE, RosClient, serve
 import numpy as np
 import pytest
 from qeelgs_interfaces.msg import StateEstimate
@@ -40,13 +40,7 @@ EXAMPLES = settings(max_examples=50, deadline=None, database=None,
 
 @pytest.fixture(scope='module')
 def node(ros):
-    process = NodeProcess(DRONE)
-    yield process
-    code = process.stop()
-    stderr = process.stderr()
-    process.cleanup()
-    assert code == 0, stderr
-    assert not fuzz.log_alarms(stderr), stderr
+    yield from serve(DRONE)
 
 
 @pytest.fixture(scope='module')

@@ -16,7 +16,7 @@ import os
 import sys
 import time
 
-from node_harness import DRONE, NodeProcess, RosClient
+from node_harness import DRONE, RosClient, serve
 import pytest
 from qeelgs_interfaces.srv import ComputeMinEnergy, PlanTrajectory
 
@@ -33,13 +33,7 @@ DEPTH = load.DEFAULT_CLIENT_DEPTH
 
 @pytest.fixture(scope='module')
 def node(ros):
-    process = NodeProcess(DRONE)
-    yield process
-    code = process.stop()
-    stderr = process.stderr()
-    process.cleanup()
-    assert code == 0, stderr
-    assert not fuzz.log_alarms(stderr), stderr
+    yield from serve(DRONE)
 
 
 @pytest.fixture(scope='module')

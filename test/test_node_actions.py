@@ -10,7 +10,7 @@ import signal
 import time
 
 from action_msgs.msg import GoalStatus
-from node_harness import DRONE, NodeProcess, RosClient
+from node_harness import DRONE, NodeProcess, RosClient, serve
 import numpy as np
 import pytest
 from qeelgs_interfaces.action import ExecutePlan, Validate
@@ -31,13 +31,7 @@ COMMANDS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 @pytest.fixture(scope='module')
 def node(ros):
-    process = NodeProcess(DRONE)
-    yield process
-    code = process.stop()
-    stderr = process.stderr()
-    process.cleanup()
-    assert code == 0, stderr
-    assert 'Traceback' not in stderr and 'terminate called' not in stderr
+    yield from serve(DRONE)
 
 
 @pytest.fixture(scope='module')

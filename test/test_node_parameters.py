@@ -11,7 +11,7 @@ import math
 import os
 import subprocess
 
-from node_harness import DRONE, node_command, NodeProcess, ros_env, RosClient
+from node_harness import DRONE, node_command, ros_env, RosClient, serve
 import numpy as np
 import pytest
 from qeelgs_interfaces.srv import ComputeMinEnergy, ComputeSnr, PlanTrajectory
@@ -96,13 +96,7 @@ def test_bad_parameter_file_exits_2_with_the_reason(startups, key):
 
 @pytest.fixture(scope='module')
 def node(ros, startups):
-    process = NodeProcess(DRONE)
-    yield process
-    code = process.stop()
-    stderr = process.stderr()
-    process.cleanup()
-    assert code == 0, stderr
-    assert 'Traceback' not in stderr and 'terminate called' not in stderr
+    yield from serve(DRONE)
 
 
 @pytest.fixture(scope='module')

@@ -8,7 +8,7 @@ numbers exactly (same engine path, same floats); bad requests get
 
 import math
 
-from node_harness import DRONE, NodeProcess, RosClient
+from node_harness import DRONE, RosClient, serve
 import numpy as np
 import pytest
 from qeelgs_interfaces.srv import ComputeMinEnergy, ComputeProbability, ComputeSnr, PlanTrajectory
@@ -21,14 +21,7 @@ pytestmark = pytest.mark.ros
 
 @pytest.fixture(scope='module')
 def node(ros):
-    process = NodeProcess(DRONE)
-    yield process
-    code = process.stop()
-    stderr = process.stderr()
-    process.cleanup()
-    assert code == 0, stderr
-    assert 'Traceback' not in stderr
-    assert 'terminate called' not in stderr
+    yield from serve(DRONE)
 
 
 @pytest.fixture(scope='module')

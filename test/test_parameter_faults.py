@@ -13,9 +13,10 @@ import os
 import random
 import sys
 
-from node_harness import DRONE, NodeProcess, RosClient
+from node_harness import DRONE, RosClient, serve
 import pytest
 from qeelgs_interfaces.srv import ComputeSnr
+from qeelgs_ros import conversions
 from rcl_interfaces.msg import SetParametersResult
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))),
@@ -33,13 +34,7 @@ LABELS = sorted(faults.UpdateGenerator(random.Random(0), BASES).faults(DRONE_STA
 
 @pytest.fixture(scope='module')
 def node(ros):
-    process = NodeProcess(DRONE)
-    yield process
-    code = process.stop()
-    stderr = process.stderr()
-    process.cleanup()
-    assert code == 0, stderr
-    assert not fuzz.log_alarms(stderr), stderr
+    yield from serve(DRONE)
 
 
 @pytest.fixture(scope='module')
@@ -92,9 +87,7 @@ def test_a_concurrent_answer_from_a_refused_model_is_flagged():
     case = fuzz.Case('snr', {})
     for state, mixed in ((DRONE_STATE, 0), (refused, 1)):
         result = fuzz.Oracle(faults.model_of(state)).expect(case).result
-        response = ComputeSnr.Response(success=True, message=result.reason or 'ok',
-                                       r2=result.r2, w_wc_w=result.w_wc_w, w_v_w=result.w_v_w,
-                                       reachable=result.reachable, horizon=result.horizon)
+        response = conversions.success(ComputeSnr.Response(), result)
         prober.records = [(1.0, 2.0, case, response)]
         counts, _ = faults.check_prober(prober, timeline)
         assert counts['mixed or stale'] == mixed

@@ -12,7 +12,7 @@ import os
 import subprocess
 import sys
 
-from node_harness import NodeProcess, PLANAR, ros_env, RosClient
+from node_harness import PLANAR, ros_env, RosClient, serve
 import pytest
 from qeelgs_interfaces.srv import ComputeMinEnergy
 
@@ -24,13 +24,7 @@ pytestmark = pytest.mark.ros
 
 @pytest.fixture(scope='module')
 def node(ros):
-    process = NodeProcess(PLANAR)
-    yield process
-    code = process.stop()
-    stderr = process.stderr()
-    process.cleanup()
-    assert code == 0, stderr
-    assert 'Traceback' not in stderr and 'terminate called' not in stderr
+    yield from serve(PLANAR)
 
 
 @pytest.fixture(scope='module')

@@ -9,10 +9,12 @@ float64[] u             # inputs, row-major steps x input_dim; row k holds on [k
 float64 energy          # control energy of this sequence (same metric as e_min)
 float64 e_min           # closed-form minimum energy of the same metric
 float64 p0              # probability of the event without control
+float64 q0              # 1 - p0
 float64 p1              # probability of the event reached with this input
 float64 q1              # 1 - p1
 float64 r2              # R_T^2 = w^T Wc w / w^T V w at the horizon
 float64 shift           # terminal mean shift of w^T x(T) produced by u
+float64 target_shift    # terminal mean shift the plan was asked for, z_gap sqrt(w^T V w)
 float64 horizon         # horizon T [s]
 float64[] w             # weight vector (length n) of the scalar w^T x
 float64 threshold       # event threshold a of {w^T x(T) >= a}

@@ -17,8 +17,8 @@ from .control import ContinuousControl, effort_factor, EffortFactor, zoh_sequenc
 from .discretize import Discretization, discretize_zoh
 from .equality import min_energy, Probability, quantile_gap, quantile_reach, resolve
 from .gramians import discrete_gramians, doublings, gramians
-from .model import (as_scalar, Model, ModelError, request_direction, request_horizon,
-                    request_sample_time, steps_for)
+from .model import (as_scalar, is_empty, Model, ModelError, request_direction,
+                    request_horizon, request_sample_time, steps_for)
 from .results import EnergyResult, PlanResult, ProbabilityResult, SnrResult
 from .threads import blas_threads_for
 
@@ -251,6 +251,8 @@ class Solver:
             cache = GramianCache(model)
         self.model = model
         self.cache = cache
+        # The model is immutable: the statistics of its own w and horizon are kept.
+        self._defaults = {}
 
     def with_model(self, model):
         """Return a solver for ``model``, keeping these Gramians when the plant is unchanged."""
@@ -266,6 +268,29 @@ class Solver:
     # -- queries -------------------------------------------------------------------------
 
     def _terminal(self, w, horizon):
+        default = is_empty(w) and (horizon is None or (
+            isinstance(horizon, float) and horizon in (0.0, self.model.horizon)))
+        terminal = self._defaults.get('terminal') if default else None
+        if terminal is None:
+            terminal = self._new_terminal(w, horizon)
+            if default:
+                self._defaults['terminal'] = terminal
+        return terminal
+
+    def _companion(self, terminal):
+        """Return ``(sampled, r2_zoh, r2_discrete)`` for the configured sample time, or None."""
+        default = terminal is self._defaults.get('terminal')
+        if default and 'companion' in self._defaults:
+            return self._defaults['companion']
+        sampled = self._sampled_companion(terminal)
+        companion = None if sampled is None else (
+            sampled, terminal.ratio(sampled.W_zoh, sampled.W_zoh_max, sampled.doublings),
+            terminal.ratio(sampled.W_discrete, sampled.W_discrete_max, sampled.doublings))
+        if default:
+            self._defaults['companion'] = companion
+        return companion
+
+    def _new_terminal(self, w, horizon):
         model = self.model
         w = request_direction(model, w)
         horizon = request_horizon(model, horizon)
@@ -332,13 +357,11 @@ class Solver:
     def snr(self, w=None, horizon=None):
         """Controllability-to-noise ratio ``R_T^2(w)``; see :class:`SnrResult`."""
         terminal = self._terminal(w, horizon)
-        sampled = self._sampled_companion(terminal)
-        dt = None if sampled is None else self.model.sample_time
+        companion = self._companion(terminal)
+        dt = None if companion is None else self.model.sample_time
         r2_zoh = r2_discrete = None
-        if sampled is not None:
-            r2_zoh = terminal.ratio(sampled.W_zoh, sampled.W_zoh_max, sampled.doublings)
-            r2_discrete = terminal.ratio(sampled.W_discrete, sampled.W_discrete_max,
-                                         sampled.doublings)
+        if companion is not None:
+            _, r2_zoh, r2_discrete = companion
         return SnrResult(r2=terminal.r2,
                          w_wc_w=terminal.w_wc_w, w_v_w=terminal.w_v_w,
                          reachable=terminal.reachable,
@@ -384,15 +407,14 @@ class Solver:
             beta = gap * math.sqrt(terminal.variance) / terminal.controllability / terminal.norm
         else:
             beta = 0.0 if gap == 0.0 else math.inf
-        sampled = self._sampled_companion(terminal)
-        dt = None if sampled is None else self.model.sample_time
+        companion = self._companion(terminal)
+        dt = None if companion is None else self.model.sample_time
         e_zoh = e_discrete = steps = None
-        if sampled is not None:
+        if companion is not None:
+            sampled, r2_zoh, r2_discrete = companion
             steps = sampled.steps
-            e_zoh = min_energy(gap, terminal.ratio(sampled.W_zoh, sampled.W_zoh_max,
-                                                   sampled.doublings))
-            e_discrete = min_energy(gap, terminal.ratio(sampled.W_discrete, sampled.W_discrete_max,
-                                                        sampled.doublings))
+            e_zoh = min_energy(gap, r2_zoh)
+            e_discrete = min_energy(gap, r2_discrete)
         return EnergyResult(
             feasible=reach, e_min=min_energy(gap, r2), r2=r2, p0=base.p, q0=base.q, p1=target.p,
             q1=target.q, z_gap=gap, beta=beta, shift=shift, w_wc_w=terminal.w_wc_w,
