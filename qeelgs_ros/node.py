@@ -658,6 +658,17 @@ class QeelgsNode(Node):
     def _execute_plan(self, goal_handle):
         return self._execute(self._plan_slot, goal_handle, self._stream)
 
+    def _abort(self, goal_handle, result, action, error):
+        """Abort a goal whose engine call failed, with the reason; the node keeps serving."""
+        if isinstance(error, ModelError):
+            result.message = str(error)
+        else:
+            result.message = f'internal error: {type(error).__name__}: {error}'
+            self.get_logger().error(f'{action}: {result.message}')
+        self._stats.note(error=f'{action}: {result.message}')
+        self._terminate(goal_handle, 'abort')
+        return result
+
     def _stream(self, goal_handle, run):
         """Plan, publish the trajectory, then one command per step on the node's clock."""
         result = ExecutePlan.Result()
@@ -667,17 +678,8 @@ class QeelgsNode(Node):
         try:
             plan = self._plan(solver, conversions.plan_kwargs(goal_handle.request,
                                                               solver.model.state_dim))
-        except ModelError as error:
-            result.message = str(error)
-            self._stats.note(error=f'execute_plan: {error}')
-            self._terminate(goal_handle, 'abort')
-            return result
         except Exception as error:  # noqa: B902 - abort the goal, keep the node
-            result.message = f'internal error: {type(error).__name__}: {error}'
-            self.get_logger().error(f'execute_plan: {result.message}')
-            self._stats.note(error=f'execute_plan: {result.message}')
-            self._terminate(goal_handle, 'abort')
-            return result
+            return self._abort(goal_handle, result, 'execute_plan', error)
         if self._publish_on_execute:
             self._trajectory_pub.publish(self._trajectory(plan))
         clock = self.get_clock()
@@ -801,17 +803,8 @@ class QeelgsNode(Node):
                 progress=progress, should_stop=should_stop)
         except Stopped:
             return self._stopped_validation(goal_handle, run, result)
-        except ModelError as error:
-            result.message = str(error)
-            self._stats.note(error=f'validate: {error}')
-            self._terminate(goal_handle, 'abort')
-            return result
         except Exception as error:  # noqa: B902 - abort the goal, keep the node
-            result.message = f'internal error: {type(error).__name__}: {error}'
-            self.get_logger().error(f'validate: {result.message}')
-            self._stats.note(error=f'validate: {result.message}')
-            self._terminate(goal_handle, 'abort')
-            return result
+            return self._abort(goal_handle, result, 'validate', error)
         conversions.fill(result, outcome, skip=('success', 'message'))
         result.success = True
         failed = [name for name, ok in zip(outcome.check_names, outcome.check_passed) if not ok]
