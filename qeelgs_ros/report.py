@@ -152,12 +152,19 @@ def plot_horizon(data, setup):
                     label=f'E_zoh(T), dt = {setup.sample_time:.3g} s')
     axes.axvline(data['T0'], color='0.6', lw=0.8, ls=':',
                  label=f'configured T = {data["T0"]:.3g} s')
-    axes.set_xlabel('horizon T [s]')
-    axes.set_ylabel('minimal energy E')
-    axes.set_title(f'Energy against horizon (p0 = {setup.baseline.p:.4g} -> p1 = '
-                   f'{setup.target.p:.4g})')
+    return _labelled(figure, axes, 'horizon T [s]', 'minimal energy E',
+                     f'Energy against horizon (p0 = {setup.baseline.p:.4g} -> p1 = '
+                     f'{setup.target.p:.4g})', grid=True)
+
+
+def _labelled(figure, axes, xlabel, ylabel, title, grid=False):
+    """Label the axes, add the legend (and a grid), lay out; return the figure."""
+    axes.set_xlabel(xlabel)
+    axes.set_ylabel(ylabel)
+    axes.set_title(title)
     axes.legend(fontsize=8)
-    axes.grid(True, which='both', alpha=0.3)
+    if grid:
+        axes.grid(True, which='both', alpha=0.3)
     figure.tight_layout()
     return figure
 
@@ -175,13 +182,8 @@ def plot_sampling(curve, setup):
     if math.isfinite(curve.rule):
         axes.axvline(curve.rule, color='C2', lw=1.0, ls='--',
                      label=f'rule of thumb 0.2/||A|| = {curve.rule:.3g} s')
-    axes.set_xlabel('sample time dt [s]')
-    axes.set_ylabel('energy / E_min')
-    axes.set_title('Sampled energy against the continuous minimum')
-    axes.legend(fontsize=8)
-    axes.grid(True, which='both', alpha=0.3)
-    figure.tight_layout()
-    return figure
+    return _labelled(figure, axes, 'sample time dt [s]', 'energy / E_min',
+                     'Sampled energy against the continuous minimum', grid=True)
 
 
 def plot_histogram(histograms, setup):
@@ -203,12 +205,8 @@ def plot_histogram(histograms, setup):
               label='predicted N(m0 + delta, v)')
     axes.axvline(setup.model.threshold, color='k', lw=1.0, ls='--',
                  label=f'threshold a = {setup.model.threshold:.4g}')
-    axes.set_xlabel('w^T X_T')
-    axes.set_ylabel('density')
-    axes.set_title(f'Terminal statistic: p0 = {setup.baseline.p:.4g}, p1 = {setup.target.p:.4g}')
-    axes.legend(fontsize=8)
-    figure.tight_layout()
-    return figure
+    return _labelled(figure, axes, 'w^T X_T', 'density',
+                     f'Terminal statistic: p0 = {setup.baseline.p:.4g}, p1 = {setup.target.p:.4g}')
 
 
 def _save(figure, path):

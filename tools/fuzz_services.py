@@ -84,6 +84,21 @@ ODD_LENGTHS = (1, 3, 4, 17)
 HUGE_LENGTH = 10 ** 6
 
 
+def add_run_options(parser, max_seconds, stop):
+    """
+    Add the options every tool shares: seed, timeout, time bound and domain id.
+
+    ``stop`` says what the time bound stops (e.g. 'stop sending').
+    """
+    parser.add_argument('--seed', type=int, default=1)
+    parser.add_argument('--timeout', type=float, default=30.0,
+                        help='seconds after which an unanswered request is lost (default 30)')
+    parser.add_argument('--max-seconds', type=float, default=max_seconds,
+                        help=f'{stop} after this many seconds (default {max_seconds:g})')
+    parser.add_argument('--domain-id', type=int, default=None,
+                        help='ROS_DOMAIN_ID (default 215 + pid %% 18)')
+
+
 def isolate_ros(domain_id=None, low=215, span=18):
     """
     Keep this process's ROS traffic on loopback, in its own domain; return the domain id.
@@ -890,7 +905,6 @@ def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--requests', type=int, default=10_000,
                         help='number of service requests (default 10000)')
-    parser.add_argument('--seed', type=int, default=1)
     parser.add_argument('--config', default=None,
                         help='parameter file of the node (default config/drone_altitude.yaml)')
     parser.add_argument('--goal-rate', type=float, default=0.01,
@@ -900,12 +914,7 @@ def main(argv=None):
                         help='share of the hostile arrays with 10^6 elements (default 0.02)')
     parser.add_argument('--states', type=int, default=300,
                         help='hostile ~/state messages at the end (default 300)')
-    parser.add_argument('--timeout', type=float, default=30.0,
-                        help='seconds after which an unanswered request is lost (default 30)')
-    parser.add_argument('--max-seconds', type=float, default=1800.0,
-                        help='stop sending after this many seconds (default 1800)')
-    parser.add_argument('--domain-id', type=int, default=None,
-                        help='ROS_DOMAIN_ID (default 215 + pid %% 18)')
+    add_run_options(parser, 1800.0, 'stop sending')
     return run(parser.parse_args(argv))
 
 

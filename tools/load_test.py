@@ -708,7 +708,6 @@ def main(argv=None):
     parser.add_argument('--clients', type=int, default=8, help='client processes (default 8)')
     parser.add_argument('--requests', type=int, default=1000,
                         help='requests per client (default 1000)')
-    parser.add_argument('--seed', type=int, default=1)
     parser.add_argument('--dt', type=float, default=0.01,
                         help='sample time of the streamed plan [s] (default 0.01: 100 Hz)')
     parser.add_argument('--stream-seconds', type=float, default=600.0,
@@ -716,14 +715,9 @@ def main(argv=None):
                              'ends (default 600)')
     parser.add_argument('--switch-period', type=float, default=0.05,
                         help='pause between two parameter updates [s] (default 0.05)')
-    parser.add_argument('--timeout', type=float, default=30.0,
-                        help='seconds after which an unanswered request is lost (default 30)')
-    parser.add_argument('--max-seconds', type=float, default=900.0,
-                        help='clients stop sending after this many seconds (default 900)')
     parser.add_argument('--threads', action='store_true',
                         help='run the clients as threads of this process, not as processes')
-    parser.add_argument('--domain-id', type=int, default=None,
-                        help='ROS_DOMAIN_ID (default 215 + pid %% 18)')
+    fuzz.add_run_options(parser, 900.0, 'clients stop sending')
     parser.add_argument('--client-depth', type=int, default=DEFAULT_CLIENT_DEPTH,
                         help="history depth (keep last) of the clients' service QoS and of the "
                              f'feedback reader (default {DEFAULT_CLIENT_DEPTH}; 0: the ROS '

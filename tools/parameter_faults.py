@@ -791,15 +791,9 @@ def main(argv=None):
                         help='number of sequences (default 300)')
     parser.add_argument('--length', type=int, default=8,
                         help='updates per sequence after its reset (default 8)')
-    parser.add_argument('--seed', type=int, default=1)
     parser.add_argument('--only', type=int, default=None,
                         help='run only this sequence (its updates depend on seed and index)')
-    parser.add_argument('--timeout', type=float, default=30.0,
-                        help='seconds after which an unanswered request is lost (default 30)')
-    parser.add_argument('--max-seconds', type=float, default=1800.0,
-                        help='start no sequence after this many seconds (default 1800)')
-    parser.add_argument('--domain-id', type=int, default=None,
-                        help='ROS_DOMAIN_ID (default 215 + pid %% 18)')
+    fuzz.add_run_options(parser, 1800.0, 'start no sequence')
     return run(parser.parse_args(argv))
 
 
