@@ -172,13 +172,9 @@ def _plot(rows, fit, single, figures, env, reps_note):
         for key, color in (('doubling', 'tab:blue'), ('sampled_build', 'tab:orange')):
             ax.plot([single['steps']], [single['time_s'][key]['median']], 'D', color=color,
                     mfc='none', ms=9, label=f'{key}, BLAS 1 thread (diagnostic)')
-    ax.set_xscale('log')
-    ax.set_yscale('log')
-    ax.set_xlabel('steps N (dt = 1 ms)')
-    ax.set_ylabel('time per call [s] (median, min-max)')
-    ax.set_title(f'Discrete Gramians V_N and W_N^M, n = {STATE_DIM}')
-    ax.legend(fontsize=7)
-    return common.save_figure(fig, figures, 'horizon_scaling.png', env, reps_note)
+    return common.save_timing_figure(fig, ax, 'steps N (dt = 1 ms)',
+                                     f'Discrete Gramians V_N and W_N^M, n = {STATE_DIM}',
+                                     figures, 'horizon_scaling.png', env, reps_note)
 
 
 def render(section, docs_dir):

@@ -166,13 +166,9 @@ def _plot(rows, single, figures, env, reps_note):
                     mfc='none', ms=9, label=f'plan {key}, BLAS 1 thread (diagnostic)')
     ax.axhline(TARGET_TIME, color='r', lw=0.8, ls='--',
                label=f'target {TARGET_TIME * 1e3:g} ms at N = {TARGET_N:.0e} (cached)')
-    ax.set_xscale('log')
-    ax.set_yscale('log')
-    ax.set_xlabel('steps N')
-    ax.set_ylabel('time per call [s] (median, min-max)')
-    ax.set_title(f'Optimal ZOH plan, n = {STATE_DIM}, m = {INPUTS}')
-    ax.legend(fontsize=7)
-    return common.save_figure(fig, figures, 'trajectories_plan.png', env, reps_note)
+    return common.save_timing_figure(fig, ax, 'steps N',
+                                     f'Optimal ZOH plan, n = {STATE_DIM}, m = {INPUTS}',
+                                     figures, 'trajectories_plan.png', env, reps_note)
 
 
 def render(section, docs_dir):

@@ -444,6 +444,17 @@ def resolve_path(path):
     return path if os.path.isabs(path) else os.path.join(ROOT, path)
 
 
+def save_timing_figure(fig, ax, xlabel, title, figures_dir, name, env, reps_note):
+    """Finish a log-log timing plot (time per call against ``xlabel``) and save it."""
+    ax.set_xscale('log')
+    ax.set_yscale('log')
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel('time per call [s] (median, min-max)')
+    ax.set_title(title)
+    ax.legend(fontsize=7)
+    return save_figure(fig, figures_dir, name, env, reps_note)
+
+
 def save_figure(fig, figures_dir, name, env, reps_note):
     """
     Print the caption under ``fig``, save it as ``figures_dir/name`` and close it.
