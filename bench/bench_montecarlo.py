@@ -31,8 +31,8 @@ if ROOT not in sys.path:
 
 from bench import common  # noqa: E402  (the repository root is put on the path first)
 from qeelgs_ros.engine import Model, Solver  # noqa: E402
-from qeelgs_ros.engine import montecarlo  # noqa: E402
-from qeelgs_ros.engine.validation import prepare  # noqa: E402
+from qeelgs_ros.simulation import montecarlo  # noqa: E402
+from qeelgs_ros.validation.checks import prepare  # noqa: E402
 
 #: Paths, steps and repetitions of the timed runs (full, quick).
 PATHS = (10**6, 10**5)

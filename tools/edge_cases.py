@@ -44,7 +44,7 @@ if ROOT not in sys.path:
 
 
 def _load_references():
-    path = os.path.join(ROOT, 'test', 'test_numerical_edges.py')
+    path = os.path.join(ROOT, 'test', 'engine', 'test_numerical_edges.py')
     spec = importlib.util.spec_from_file_location('numerical_edges', path)
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)

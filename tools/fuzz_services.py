@@ -48,7 +48,7 @@ import time
 import numpy as np
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-for _path in (ROOT, os.path.join(ROOT, 'test')):
+for _path in (ROOT, os.path.join(ROOT, 'test'), os.path.join(ROOT, 'test', 'support')):
     if _path not in sys.path:
         sys.path.insert(0, _path)
 
@@ -505,7 +505,7 @@ def call(ros_client, srv_type, name, request, timeout, depth=None):
 
     A request without an answer is removed from the client's pending table.
     """
-    from node_harness import wait_future
+    from support.ros_harness import wait_future
     client = service_client(ros_client, srv_type, name, depth)
     start = time.perf_counter()
     future = client.call_async(request)
@@ -623,7 +623,7 @@ def safe_action_client(node, action_type, name, **kwargs):
 
 def send_goal(ros_client, goal, feedback, timeout):
     """Send an ExecutePlan goal with a :func:`safe_action_client`; return the goal handle."""
-    from node_harness import wait_future
+    from support.ros_harness import wait_future
     from qeelgs_interfaces.action import ExecutePlan
     cache = ros_client.__dict__.setdefault('_safe_actions', {})
     if 'execute_plan' not in cache:
@@ -665,7 +665,7 @@ def fuzz_goal(ros_client, oracle, case, timeout, short=0.5):
     first step, then canceled.
     """
     from action_msgs.msg import GoalStatus
-    from node_harness import Collector, wait_future
+    from support.ros_harness import Collector, wait_future
     expectation = oracle.expect(case)
     feedback = Collector()
     try:
@@ -792,9 +792,9 @@ def run(args):
     """Start the node, fuzz it, print the summary; return the exit status."""
     domain = isolate_ros(args.domain_id)
     import rclpy
-    from node_harness import DRONE, NodeProcess, RosClient
+    from support.ros_harness import DRONE, NodeProcess, RosClient
     from qeelgs_interfaces.msg import StateEstimate
-    from qeelgs_ros.engine.config import load_model
+    from qeelgs_ros.params.config import load_model
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     config = args.config or DRONE

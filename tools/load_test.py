@@ -80,8 +80,8 @@ INVALID_UPDATE = {'system.Sigma': [0.25, 0.0, 0.0, -0.25]}
 
 def models():
     """Return the flat parameters and the models of A (the drone file) and B."""
-    from node_harness import DRONE
-    from qeelgs_ros.engine.config import load_parameter_file, model_from_parameters
+    from support.ros_harness import DRONE
+    from qeelgs_ros.params.config import load_parameter_file, model_from_parameters
     a = dict(load_parameter_file(DRONE))
     b = dict(a, **B_CHANGES)
     return a, b, model_from_parameters(a), model_from_parameters(b)
@@ -156,7 +156,7 @@ def client_loop(ros_client, index, requests, seed, oracles, timeout, max_seconds
 def worker_main(args):
     """One client process: wait for 'go' on stdin, run the loop, print the summary as JSON."""
     import rclpy
-    from node_harness import RosClient
+    from support.ros_harness import RosClient
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     _, _, model_a, model_b = models()
     oracles = [fuzz.Oracle(model_a), fuzz.Oracle(model_b)]
@@ -250,7 +250,7 @@ class ThreadClients:
     """The same clients as threads of this process (each its own node and executor thread)."""
 
     def __init__(self, count, requests, seed, timeout, max_seconds, oracles, depth=None):
-        from node_harness import RosClient
+        from support.ros_harness import RosClient
         self.clients = [RosClient(f'load_client_{index}') for index in range(count)]
         self._go = threading.Event()
         self._results = [None] * count
@@ -378,7 +378,7 @@ class Stream:
     """Receive times and rows of ``~/control_command``; feedback of the goal."""
 
     def __init__(self, ros_client, depth=None):
-        from node_harness import Collector
+        from support.ros_harness import Collector
         from qeelgs_interfaces.action import ExecutePlan
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from std_msgs.msg import Float64MultiArray
@@ -400,7 +400,7 @@ class Stream:
 
     def send_goal(self, goal, timeout):
         """Send the goal (feedback to this stream); return the accepted goal handle."""
-        from node_harness import wait_future
+        from support.ros_harness import wait_future
         if not self.action.wait_for_server(timeout_sec=timeout):
             raise RuntimeError('the ExecutePlan server did not come up')
         handle = wait_future(self.action.send_goal_async(goal, feedback_callback=self.on_feedback),
@@ -514,7 +514,7 @@ def run_load(ros_client, clients, requests, seed, dt, stream_seconds, switch_per
     ``ros_client`` is this process's client (stream, feedback, switcher).
     """
     from action_msgs.msg import GoalStatus
-    from node_harness import wait_future
+    from support.ros_harness import wait_future
     from qeelgs_interfaces.action import ExecutePlan
     params_a, params_b, model_a, model_b = models()
     oracles = [fuzz.Oracle(model_a), fuzz.Oracle(model_b)]
@@ -678,7 +678,7 @@ def run(args):
     """Start the node, run the load, print the summary; return the exit status."""
     domain = fuzz.isolate_ros(args.domain_id)
     import rclpy
-    from node_harness import DRONE, NodeProcess, RosClient
+    from support.ros_harness import DRONE, NodeProcess, RosClient
     rclpy.init(args=[])
     node = NodeProcess(DRONE)
     start = time.monotonic()

@@ -71,7 +71,7 @@ NODE_DEFAULTS = {'max_plan_steps': 1_000_000, 'frame_id': '', 'execute_publish_t
 
 def model_specs():
     """Return the model parameters' specs by name (the engine's table)."""
-    from qeelgs_ros.engine.config import MODEL_PARAMETERS
+    from qeelgs_ros.params.config import MODEL_PARAMETERS
     return {spec.name: spec for spec in MODEL_PARAMETERS}
 
 
@@ -92,7 +92,7 @@ def plain_parameters(flat):
 
 def base_parameters():
     """Return the model values of the four parameter files, by file name."""
-    from qeelgs_ros.engine.config import load_parameter_file
+    from qeelgs_ros.params.config import load_parameter_file
     return {name: plain_parameters(load_parameter_file(os.path.join(ROOT, 'config', name)))
             for name in CONFIGS}
 
@@ -410,7 +410,7 @@ def expect_set(state, changes):
     ``model_from_parameters`` and ``solver_for`` (which warms the Gramians).
     """
     from qeelgs_ros.engine import ModelError, solver_for
-    from qeelgs_ros.engine.config import model_from_parameters
+    from qeelgs_ros.params.config import model_from_parameters
     specs = model_specs()
     if any(change.rclpy for change in changes):
         return Outcome(False, rclpy=True), state
@@ -435,7 +435,7 @@ def expect_set(state, changes):
 
 def model_of(state):
     """Return the engine's model of a :class:`State`."""
-    from qeelgs_ros.engine.config import model_from_parameters
+    from qeelgs_ros.params.config import model_from_parameters
     return model_from_parameters(state.model)
 
 
@@ -703,7 +703,7 @@ def run(args):
     """Start the node, run the sequences, print the summary; return the exit status."""
     domain = fuzz.isolate_ros(args.domain_id)
     import rclpy
-    from node_harness import DRONE, NodeProcess, RosClient
+    from support.ros_harness import DRONE, NodeProcess, RosClient
     bases = base_parameters()
     rclpy.init(args=[])
     node = NodeProcess(DRONE)

@@ -1,14 +1,14 @@
 """
 Offline subcommands: ``energy``, ``snr``, ``probability``, ``plan`` on a parameter file.
 
-Each loads the model with :func:`qeelgs_ros.engine.config.load_model` and calls
+Each loads the model with :func:`qeelgs_ros.params.config.load_model` and calls
 one :class:`qeelgs_ros.engine.Solver` method: the node answers with the same calls.
 """
 
 from . import options
 from .output import emit, write_csv
 from ..engine import Solver
-from ..engine.config import load_model
+from ..params.config import load_model
 
 _SAMPLED_KEYS = ('sample_time', 'steps', 'e_min_zoh', 'e_min_discrete', 'r2_zoh', 'r2_discrete')
 

@@ -112,7 +112,7 @@ def _handler(kind):
     def run(args):
         from qeelgs_interfaces import srv
 
-        from .. import conversions
+        from ..node import conversions
         type_name, service, _ = SERVICES[kind]
         srv_type = getattr(srv, type_name)
         name = f'{node_name(args.node)}/{service}'

@@ -1,7 +1,7 @@
 """
 ``qeelgs validate``: simulate the controlled system and compare with the engine.
 
-Runs the checks of :mod:`qeelgs_ros.engine.validation` on a parameter file and
+Runs the checks of :mod:`qeelgs_ros.validation.checks` on a parameter file and
 prints one line per check (value, expected, SE, PASS/FAIL), or one JSON object
 with ``--json``.  Exit code 0 when every check passes, 1 when one fails, 2 on
 bad input.  A progress bar goes to stderr when it is a terminal.
@@ -18,8 +18,8 @@ from tqdm import tqdm
 from . import options
 from .output import json_safe
 from ..engine import Solver
-from ..engine.config import load_model
-from ..engine.validation import CHECKS, DEFAULT_PATHS, run_validation, SE_MULTIPLE
+from ..params.config import load_model
+from ..validation.checks import CHECKS, DEFAULT_PATHS, run_validation, SE_MULTIPLE
 
 
 def count(text):
@@ -127,7 +127,7 @@ def validate(args):
     files = {}
     if args.report:
         # Imported here: matplotlib is needed only for reports.
-        from ..report import write_report
+        from ..validation.report import write_report
         name = os.path.splitext(os.path.basename(args.params))[0]
         with _Bar('report') as bar:
             files = write_report(report, args.report, name=name, source=args.params,

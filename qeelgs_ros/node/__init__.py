@@ -1,0 +1,1 @@
+"""The rclpy node: everything in the package that imports rclpy."""

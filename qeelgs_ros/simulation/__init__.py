@@ -1,0 +1,1 @@
+"""Path simulation of the sampled chain (numpy only, no ROS)."""

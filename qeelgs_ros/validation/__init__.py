@@ -1,0 +1,1 @@
+"""Monte Carlo validation: the checks behind ``qeelgs validate`` and ``~/validate``."""

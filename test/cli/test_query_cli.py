@@ -1,0 +1,138 @@
+"""
+``qeelgs query``: the same questions as the offline subcommands, the same answers.
+
+The node runs on ``config/planar_base.yaml`` (4 states, 2 inputs, a random
+initial state; its lists mix integers and doubles, which the node must
+accept).  ``qeelgs query ... --json`` must print the offline record's values
+for every key the ROS interface carries.
+"""
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+from qeelgs_interfaces.srv import ComputeMinEnergy
+
+from qeelgs_ros.cli.main import main
+from qeelgs_ros.node import conversions
+from support.ros_harness import PLANAR, ros_env, RosClient, serve
+
+pytestmark = pytest.mark.ros
+
+
+@pytest.fixture(scope='module')
+def node(ros):
+    yield from serve(PLANAR)
+
+
+@pytest.fixture(scope='module')
+def ready(node):
+    with RosClient('test_query_ready') as client:
+        assert client.wait_for_service(ComputeMinEnergy, 'compute_min_energy'), node.stderr()
+        assert client.wait_answering()
+    return node
+
+
+def run(capsys, *argv):
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def records(capsys, kind, *options):
+    code, out, err = run(capsys, kind, '--params', PLANAR, *options, '--json')
+    assert code == 0, err
+    offline = json.loads(out)
+    code, out, err = run(capsys, 'query', kind, *options, '--json', '--timeout', '20')
+    assert code == 0, err
+    assert len(out.splitlines()) == 1
+    return offline, json.loads(out)
+
+
+CASES = [
+    ('energy', '--p1', '0.9'),
+    ('energy', '--p1', '0.9', '--p0', '0.3', '--w', '1,0,0,0', '--horizon', '1.5'),
+    ('energy', '--q1', '1e-12'),
+    ('snr',),
+    ('snr', '--w', '0,0,1,1'),
+    ('probability', '--energy', '2.5'),
+    ('probability', '--energy', '1', '--q0', '0.25'),
+    ('plan', '--p1', '0.9'),
+    ('plan', '--p1', '0.8', '--mode', 'discrete', '--sample-time', '0.25'),
+]
+
+
+@pytest.mark.parametrize('case', CASES, ids=[' '.join(c) for c in CASES])
+def test_query_json_equals_the_offline_json(ready, capsys, case):
+    kind, *options = case
+    offline, online = records(capsys, kind, *options)
+    assert list(online) == [key for key in offline if key in online]  # same order
+    for key, value in online.items():
+        assert value == offline[key], key
+    missing = set(offline) - set(online)
+    assert missing <= set(conversions.missing_keys(kind))
+
+
+def test_query_text_output(ready, capsys):
+    code, out, err = run(capsys, 'query', 'energy', '--p1', '0.9', '--timeout', '20')
+    assert code == 0, err
+    assert out.splitlines()[0] == 'Minimal energy (quantile-energy equality)'
+    assert 'e_min' in out
+    code, out, err = run(capsys, 'query', 'plan', '--p1', '0.9', '--timeout', '20')
+    assert code == 0, err
+    assert 'u ' not in out and 'steps' in out
+
+
+def test_query_plan_writes_csv(ready, capsys, tmp_path):
+    online, offline = tmp_path / 'online.csv', tmp_path / 'offline.csv'
+    code, _, err = run(capsys, 'query', 'plan', '--p1', '0.9', '--csv', str(online),
+                       '--timeout', '20')
+    assert code == 0, err
+    code, _, err = run(capsys, 'plan', '--params', PLANAR, '--p1', '0.9', '--csv', str(offline))
+    assert code == 0, err
+    assert online.read_text() == offline.read_text()
+
+
+@pytest.mark.parametrize('options', [
+    ('energy', '--p1', '1.5'),
+    ('energy', '--p1', '0.9', '--w', '1,0'),
+    ('energy', '--p1', '0.9', '--w', '0,0,0,0'),
+    ('plan', '--p1', '0.9', '--sample-time', '0.3'),
+    ('probability', '--energy', '-1'),
+], ids=['p1', 'w-length', 'w-zero', 'sample-time', 'energy'])
+def test_refused_request_exits_2_with_the_offline_message(ready, capsys, options):
+    kind, *rest = options
+    code, out, err = run(capsys, 'query', kind, *rest, '--timeout', '20')
+    assert code == 2 and out == ''
+    assert len(err.splitlines()) == 1
+    online = err.split('error: ', 1)[1]
+    code, _, err = run(capsys, kind, '--params', PLANAR, *rest)
+    assert code == 2
+    assert online == err.split('error: ', 1)[1]
+
+
+def test_console_script_against_the_node(ready):
+    command = [sys.executable, '-m', 'qeelgs_ros.cli.main', 'query', 'snr', '--json',
+               '--timeout', '20']
+    done = subprocess.run(command, capture_output=True, text=True, env=ros_env(), timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert json.loads(done.stdout)['reachable'] is True
+
+
+def test_no_node_exits_1(ros, capsys):
+    code, out, err = run(capsys, 'query', 'snr', '--node', '/nobody_here', '--timeout', '0.5')
+    assert code == 1 and out == ''
+    assert 'no answer from /nobody_here/compute_snr' in err
+
+
+def test_offline_commands_do_not_import_rclpy():
+    code = ('import sys\n'
+            'from qeelgs_ros.cli.main import main\n'
+            f'assert main(["energy", "--params", {PLANAR!r}, "--p1", "0.9"]) == 0\n'
+            'assert "rclpy" not in sys.modules, "rclpy was imported"\n')
+    env = dict(os.environ)
+    done = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, env=env,
+                          timeout=60)
+    assert done.returncode == 0, done.stderr

@@ -1,0 +1,236 @@
+"""
+The ExecutePlan action: the command stream, feedback, cancel, preemption, signals mid-plan.
+
+The drone model plans 10 steps of 0.1 s; longer goals ask for a longer
+horizon.  Nothing here asserts a duration: the tests count messages and look at
+goal states.
+"""
+
+import signal
+import time
+
+from action_msgs.msg import GoalStatus
+import numpy as np
+import pytest
+from qeelgs_interfaces.action import ExecutePlan, Validate
+from qeelgs_interfaces.msg import ControlTrajectory
+from qeelgs_interfaces.srv import ComputeMinEnergy
+from qeelgs_ros.engine import Solver
+from qeelgs_ros.params.config import load_model
+from qeelgs_ros.validation.checks import validate_quick
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64MultiArray
+from support.ros_harness import DRONE, NodeProcess, RosClient, serve
+
+pytestmark = pytest.mark.ros
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+COMMANDS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+
+
+@pytest.fixture(scope='module')
+def node(ros):
+    yield from serve(DRONE)
+
+
+@pytest.fixture(scope='module')
+def client(node):
+    with RosClient('test_actions_client') as ros_client:
+        assert ros_client.wait_for_service(ComputeMinEnergy, 'compute_min_energy')
+        assert ros_client.action(ExecutePlan, 'execute_plan').wait_for_server(timeout_sec=20)
+        yield ros_client
+
+
+@pytest.fixture
+def commands(client):
+    collector = client.collect(Float64MultiArray, '/qeelgs/control_command', COMMANDS)
+    time.sleep(0.3)  # let the subscription match before a goal starts streaming
+    yield collector
+    client.drop(collector)
+
+
+class Feedback:
+    """Feedback messages of one goal."""
+
+    def __init__(self):
+        from support.ros_harness import Collector
+        self.collector = Collector()
+
+    def __call__(self, msg):
+        self.collector(msg.feedback)
+
+    @property
+    def messages(self):
+        return self.collector.snapshot()
+
+
+def result_of(client, handle, timeout=30.0):
+    response = client.result(handle, timeout)
+    return response.status, response.result
+
+
+def test_execute_plan_streams_the_engine_plan(client, commands):
+    trajectories = client.collect(ControlTrajectory, '/qeelgs/control_trajectory', LATCHED)
+    feedback = Feedback()
+    handle = client.send_goal(ExecutePlan, 'execute_plan', ExecutePlan.Goal(p1=0.9, p0=0.7),
+                              feedback=feedback)
+    status, result = result_of(client, handle)
+    plan = Solver(load_model(DRONE)).plan(p1=0.9, p0=0.7)
+    assert status == GoalStatus.STATUS_SUCCEEDED, result.message
+    assert result.success and result.steps_published == plan.steps == 10
+    assert commands.wait_count(10)
+    rows = np.array([list(m.data) for m in commands.snapshot()])
+    assert np.array_equal(rows, plan.u)
+    assert commands.messages[0].layout.dim[0].label == 'u'
+    assert feedback.collector.wait_count(10)
+    steps = [f.step for f in feedback.messages]
+    assert steps == list(range(10))
+    assert [f.time_from_start for f in feedback.messages] == [k * 0.1 for k in range(10)]
+    assert np.array_equal(np.array([list(f.command) for f in feedback.messages]), plan.u)
+    assert trajectories.wait_for(lambda ms: any(m.p0 == plan.p0 for m in ms))
+    latched = [m for m in trajectories.snapshot() if m.p0 == plan.p0][-1]
+    assert np.array_equal(np.asarray(latched.u), plan.u.ravel())
+    client.drop(trajectories)
+
+
+def test_cancel_stops_within_one_step(client, commands):
+    feedback = Feedback()
+    handle = client.send_goal(ExecutePlan, 'execute_plan',
+                              ExecutePlan.Goal(p1=0.9, horizon=5.0), feedback=feedback)
+    assert feedback.collector.wait_count(3)
+    published_before_cancel = len(feedback.messages)
+    cancel = client.cancel(handle)
+    assert len(cancel.goals_canceling) == 1
+    status, result = result_of(client, handle)
+    assert status == GoalStatus.STATUS_CANCELED
+    assert not result.success and 'canceled after' in result.message
+    assert published_before_cancel <= result.steps_published <= published_before_cancel + 1
+    assert result.steps_published < 50
+    assert commands.wait_count(result.steps_published)
+    time.sleep(0.3)  # nothing more may come
+    assert len(commands.snapshot()) == result.steps_published
+
+
+def test_queries_are_answered_while_a_plan_runs(client):
+    feedback = Feedback()
+    handle = client.send_goal(ExecutePlan, 'execute_plan',
+                              ExecutePlan.Goal(p1=0.9, horizon=5.0), feedback=feedback)
+    assert feedback.collector.wait_count(1)
+    solver = Solver(load_model(DRONE))
+    for p1 in (0.6, 0.7, 0.8, 0.9, 0.99):
+        response = client.call(ComputeMinEnergy, 'compute_min_energy',
+                               ComputeMinEnergy.Request(p1=p1))
+        assert response.success and response.e_min == solver.min_energy(p1=p1).e_min
+    assert len(feedback.messages) < 50  # still streaming
+    client.cancel(handle)
+    status, _ = result_of(client, handle)
+    assert status == GoalStatus.STATUS_CANCELED
+
+
+def test_a_new_goal_preempts_the_running_plan(client):
+    first_feedback = Feedback()
+    first = client.send_goal(ExecutePlan, 'execute_plan',
+                             ExecutePlan.Goal(p1=0.9, horizon=5.0), feedback=first_feedback)
+    assert first_feedback.collector.wait_count(2)
+    second = client.send_goal(ExecutePlan, 'execute_plan',
+                              ExecutePlan.Goal(p1=0.8, horizon=0.3))
+    status, result = result_of(client, first)
+    assert status == GoalStatus.STATUS_ABORTED
+    assert 'preempted by a newer goal' in result.message
+    assert result.steps_published < 50
+    status, result = result_of(client, second)
+    assert status == GoalStatus.STATUS_SUCCEEDED and result.steps_published == 3
+
+
+@pytest.mark.parametrize('goal, words', [
+    ({'p1': 1.5}, 'strictly between 0 and 1'),
+    ({'p1': 0.9, 'w': [1.0]}, 'w: expected 2 numbers, got 1'),
+    ({'p1': 0.9, 'sample_time': 1e-7}, 'max_plan_steps'),
+    ({'p1': 0.9, 'mode': 'bang-bang'}, 'mode'),
+], ids=['p1', 'w', 'too-many-steps', 'mode'])
+def test_bad_goal_is_aborted_with_the_reason(client, goal, words):
+    handle = client.send_goal(ExecutePlan, 'execute_plan', ExecutePlan.Goal(**goal))
+    status, result = result_of(client, handle)
+    assert status == GoalStatus.STATUS_ABORTED
+    assert not result.success and words in result.message and result.steps_published == 0
+
+
+def test_execute_publish_trajectory_can_be_switched_off(client):
+    assert client.set_parameters_atomically({'execute_publish_trajectory': False}).successful
+    try:
+        handle = client.send_goal(ExecutePlan, 'execute_plan',
+                                  ExecutePlan.Goal(p1=0.61, horizon=0.2))
+        status, _ = result_of(client, handle)
+        assert status == GoalStatus.STATUS_SUCCEEDED
+        trajectories = client.collect(ControlTrajectory, '/qeelgs/control_trajectory', LATCHED)
+        trajectories.wait_count(1, timeout=1.0)
+        assert all(m.p1 != 0.61 for m in trajectories.snapshot())
+        client.drop(trajectories)
+    finally:
+        assert client.set_parameters_atomically({'execute_publish_trajectory': True}).successful
+
+
+def test_validate_equals_the_engine(client):
+    feedback = Feedback()
+    handle = client.send_goal(Validate, 'validate', Validate.Goal(p1=0.9, paths=20000, seed=3),
+                              feedback=feedback)
+    status, result = result_of(client, handle, timeout=120.0)
+    assert status == GoalStatus.STATUS_SUCCEEDED, result.message
+    expected = validate_quick(Solver(load_model(DRONE)), p1=0.9, paths=20000, seed=3)
+    assert result.success and result.passed == expected.passed
+    for name, value in expected.to_dict().items():
+        got = getattr(result, name)
+        assert (list(got) if isinstance(value, list) else got) == value, name
+    # The last feedback (fraction 1) may arrive after the result: another topic.
+    assert feedback.collector.wait_for(lambda ms: ms and ms[-1].fraction_done == 1.0)
+    fractions = [f.fraction_done for f in feedback.messages]
+    assert fractions == sorted(fractions) and fractions[-1] == 1.0
+
+
+def test_validate_cancel(client):
+    feedback = Feedback()
+    handle = client.send_goal(Validate, 'validate', Validate.Goal(p1=0.9, paths=50_000_000),
+                              feedback=feedback)
+    assert feedback.collector.wait_count(1, timeout=60.0)
+    client.cancel(handle)
+    status, result = result_of(client, handle, timeout=60.0)
+    assert status == GoalStatus.STATUS_CANCELED
+    assert not result.success and result.message == 'canceled'
+
+
+@pytest.mark.parametrize('goal, words', [
+    ({}, 'give the target probability'),
+    ({'p1': 0.9, 'paths': 10 ** 11}, 'paths'),
+], ids=['no-target', 'too-many-paths'])
+def test_bad_validate_goal_is_aborted(client, goal, words):
+    handle = client.send_goal(Validate, 'validate', Validate.Goal(**goal))
+    status, result = result_of(client, handle)
+    assert status == GoalStatus.STATUS_ABORTED
+    assert not result.success and words in result.message
+
+
+def test_node_state_after_the_goals(node, client):
+    assert node.alive
+    assert 'Traceback' not in node.stderr()
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_signal_mid_plan_shuts_down_cleanly(ros, tmp_path, sig):
+    params = tmp_path / 'any_name.yaml'
+    params.write_text(open(DRONE).read().replace('qeelgs:', '/**:', 1))
+    namespace = f'/signal_{sig.name.lower()}'
+    process = NodeProcess(str(params), ros_args=['-r', f'__ns:={namespace}'])
+    try:
+        with RosClient(f'test_{sig.name.lower()}_client', target=f'{namespace}/qeelgs') as other:
+            feedback = Feedback()
+            other.send_goal(ExecutePlan, 'execute_plan', ExecutePlan.Goal(p1=0.9, horizon=10.0),
+                            feedback=feedback)
+            assert feedback.collector.wait_count(2)
+            code = process.stop(sig)
+        stderr = process.stderr()
+        assert code == 0, stderr
+        assert 'terminate called' not in stderr
+        assert 'Traceback' not in stderr
+    finally:
+        process.cleanup()

@@ -1,0 +1,183 @@
+"""
+Topics of the node: the latched trajectory, the state estimate, /diagnostics, a restart.
+
+One node subprocess serves the module; the last test restarts it.
+"""
+
+import time
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+import numpy as np
+import pytest
+from qeelgs_interfaces.msg import ControlTrajectory, StateEstimate
+from qeelgs_interfaces.srv import ComputeMinEnergy, PlanTrajectory
+from qeelgs_ros.engine import Solver
+from qeelgs_ros.params.config import load_model
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from support.ros_harness import DRONE, NodeProcess, RosClient
+
+pytestmark = pytest.mark.ros
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class Holder:
+    """The module's node process (replaced by the restart test)."""
+
+    process = None
+
+
+@pytest.fixture(scope='module')
+def node(ros):
+    holder = Holder()
+    holder.process = NodeProcess(DRONE)
+    yield holder
+    process = holder.process
+    code = process.stop()
+    stderr = process.stderr()
+    process.cleanup()
+    assert code == 0, stderr
+    assert 'Traceback' not in stderr and 'terminate called' not in stderr
+
+
+@pytest.fixture(scope='module')
+def client(node):
+    with RosClient('test_topics_client') as ros_client:
+        assert ros_client.wait_for_service(ComputeMinEnergy, 'compute_min_energy')
+        yield ros_client
+
+
+def energy(client, **kwargs):
+    response = client.call(ComputeMinEnergy, 'compute_min_energy',
+                           ComputeMinEnergy.Request(**kwargs))
+    assert response.success, response.message
+    return response
+
+
+def publish_until(client, publisher, msg, predicate, attempts=100):
+    """Publish ``msg`` (best effort may drop one) until ``predicate()`` holds."""
+    for _ in range(attempts):
+        publisher.publish(msg)
+        if predicate():
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_late_subscriber_receives_the_latched_trajectory(client):
+    response = client.call(PlanTrajectory, 'plan_trajectory',
+                           PlanTrajectory.Request(p1=0.9, p0=0.7, publish=True))
+    assert response.success, response.message
+    late = client.collect(ControlTrajectory, '/qeelgs/control_trajectory', LATCHED)
+    assert late.wait_count(1)
+    received = late.messages[-1]
+    assert np.array_equal(np.asarray(received.u), np.asarray(response.trajectory.u))
+    assert received.header.stamp == response.trajectory.header.stamp
+    assert received.steps == 10 and received.e_min == response.trajectory.e_min
+    client.drop(late)
+
+
+def test_plan_without_publish_does_not_replace_the_latched_trajectory(client):
+    published = client.call(PlanTrajectory, 'plan_trajectory',
+                            PlanTrajectory.Request(p1=0.8, publish=True)).trajectory
+    quiet = client.call(PlanTrajectory, 'plan_trajectory', PlanTrajectory.Request(p1=0.95))
+    assert quiet.success
+    late = client.collect(ControlTrajectory, '/qeelgs/control_trajectory', LATCHED)
+    assert late.wait_count(1)
+    assert late.messages[-1].p1 == published.p1 == 0.8
+    client.drop(late)
+
+
+def test_state_estimate_changes_the_baseline(client):
+    model = load_model(DRONE)
+    publisher = client.node.create_publisher(StateEstimate, '/qeelgs/state', 10)
+    try:
+        x0 = [0.5, -0.25]
+        expected = Solver(model.replace(x0=x0)).min_energy(p1=0.9)
+        msg = StateEstimate(mean=x0)
+        assert publish_until(client, publisher, msg,
+                             lambda: energy(client, p1=0.9).p0 == expected.p0)
+        response = energy(client, p1=0.9)
+        assert response.e_min == expected.e_min and response.q0 == expected.q0
+
+        P0 = [0.01, 0.0, 0.0, 0.04]
+        expected = Solver(model.replace(x0=x0, P0=P0)).min_energy(p1=0.9)
+        msg = StateEstimate(mean=x0, covariance=P0)
+        assert publish_until(client, publisher, msg,
+                             lambda: energy(client, p1=0.9).p0 == expected.p0)
+        assert energy(client, p1=0.9).r2 == expected.r2
+
+        # A parameter update that leaves initial_state.* alone keeps the estimate ...
+        result = client.set_parameters_atomically({'event.threshold': 0.1})
+        assert result.successful, result.reason
+        kept = Solver(model.replace(x0=x0, P0=P0, threshold=0.1)).min_energy(p1=0.9)
+        assert energy(client, p1=0.9).p0 == kept.p0
+        # ... one that sets initial_state.x0 replaces it.
+        result = client.set_parameters_atomically({'initial_state.x0': [0.1, 0.0]})
+        assert result.successful, result.reason
+        replaced = Solver(model.replace(x0=[0.1, 0.0], threshold=0.1)).min_energy(p1=0.9)
+        assert energy(client, p1=0.9).p0 == replaced.p0
+    finally:
+        result = client.set_parameters_atomically({'event.threshold': 0.0,
+                                                   'initial_state.x0': [0.0, 0.0]})
+        assert result.successful, result.reason
+        client.node.destroy_publisher(publisher)
+    assert energy(client, p1=0.9).p0 == Solver(model).min_energy(p1=0.9).p0
+
+
+@pytest.mark.parametrize('mean, covariance, words', [
+    ([1.0, 2.0, 3.0], [], 'mean: expected 2 numbers, got 3'),
+    ([float('nan'), 0.0], [], 'mean: entry 0 is'),
+    ([0.0, 0.0], [1.0, 0.0, 0.0], 'covariance: expected 0 or 4 numbers'),
+    ([0.0, 0.0], [1.0, 0.0, 0.0, -1.0], 'covariance: must be positive semidefinite'),
+    ([0.0, 0.0], [1.0, 0.5, 0.0, 1.0], 'covariance: must be symmetric'),
+], ids=['long-mean', 'nan-mean', 'short-covariance', 'indefinite', 'asymmetric'])
+def test_bad_state_estimate_is_ignored_with_a_warning(node, client, mean, covariance, words):
+    baseline = energy(client, p1=0.9).p0
+    publisher = client.node.create_publisher(StateEstimate, '/qeelgs/state', 10)
+    try:
+        msg = StateEstimate(mean=mean, covariance=covariance)
+        assert publish_until(client, publisher, msg, lambda: words in node.process.stderr())
+    finally:
+        client.node.destroy_publisher(publisher)
+    assert energy(client, p1=0.9).p0 == baseline
+    assert 'Traceback' not in node.process.stderr()
+
+
+def test_diagnostics_report_the_model(client):
+    diagnostics = client.collect(DiagnosticArray, '/diagnostics', 10)
+
+    def ours(messages):
+        return any(s.name == 'qeelgs: model' for m in messages for s in m.status)
+    assert diagnostics.wait_for(ours)
+    status = next(s for m in diagnostics.snapshot() for s in m.status if s.name == 'qeelgs: model')
+    values = {kv.key: kv.value for kv in status.values}
+    assert status.level == DiagnosticStatus.OK, status.message
+    assert values['state_dim'] == '2' and values['input_dim'] == '1'
+    assert values['steps'] == '10' and values['reachable'] == 'true'
+    assert float(values['r2']) == pytest.approx(0.25, rel=1e-12)
+    assert float(values['horizon']) == 1.0 and float(values['sample_time']) == 0.1
+    assert int(values['requests_served']) > 0
+    for key in ('last_error', 'plans_executed', 'x0_source'):
+        assert key in values
+    assert status.hardware_id == '/qeelgs'
+    client.drop(diagnostics)
+
+
+def test_restarted_node_republishes_nothing_stale(node, client):
+    response = client.call(PlanTrajectory, 'plan_trajectory',
+                           PlanTrajectory.Request(p1=0.9, publish=True))
+    assert response.success
+    assert node.process.stop() == 0
+    node.process.cleanup()
+    node.process = NodeProcess(DRONE)
+    assert client.wait_answering(), node.process.stderr()
+    late = client.collect(ControlTrajectory, '/qeelgs/control_trajectory', LATCHED)
+    assert not late.wait_count(1, timeout=2.0)
+    fresh = client.call(PlanTrajectory, 'plan_trajectory',
+                        PlanTrajectory.Request(p1=0.75, publish=True))
+    assert fresh.success
+    assert late.wait_count(1)
+    assert [m.p1 for m in late.snapshot()] == [0.75]
+    client.drop(late)

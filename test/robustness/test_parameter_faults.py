@@ -1,0 +1,149 @@
+"""
+Parameter faults: invalid updates are refused with a reason, and no answer ever mixes models.
+
+One node subprocess serves the module.  Every fault of ``tools/parameter_faults.py``
+is sent once (refused, the parameters and the answers stay as they were), then
+random sequences of valid and invalid updates run while a second client queries
+without pause; its answers must each come from one model that could have been
+serving at that moment.  The long run is ``tools/parameter_faults.py``.
+"""
+
+import importlib
+import os
+import random
+import sys
+
+import pytest
+from qeelgs_interfaces.srv import ComputeSnr
+from qeelgs_ros.node import conversions
+from rcl_interfaces.msg import SetParametersResult
+from support.paths import ROOT
+from support.ros_harness import DRONE, RosClient, serve
+
+sys.path.insert(0, os.path.join(ROOT,
+                                'tools'))
+fuzz = importlib.import_module('fuzz_services')
+faults = importlib.import_module('parameter_faults')
+
+pytestmark = pytest.mark.ros
+
+TIMEOUT = 20.0
+BASES = faults.base_parameters()
+DRONE_STATE = faults.State(BASES['drone_altitude.yaml'])
+LABELS = sorted(faults.UpdateGenerator(random.Random(0), BASES).faults(DRONE_STATE))
+
+
+@pytest.fixture(scope='module')
+def node(ros):
+    yield from serve(DRONE)
+
+
+@pytest.fixture(scope='module')
+def client(node):
+    with RosClient('test_parameter_faults_client') as ros_client:
+        assert fuzz.wait_services(ros_client), node.stderr()
+        yield ros_client
+
+
+# -- the checks can fail ----------------------------------------------------------------------
+
+def test_the_oracle_refuses_what_the_engine_refuses():
+    bad = faults.Change('system.Sigma', [0.25, 0.0, 0.0, -0.25])
+    outcome, state = faults.expect_set(DRONE_STATE, [bad])
+    assert not outcome.accepted and outcome.field == 'system.Sigma' and state is DRONE_STATE
+    good = faults.Change('system.Sigma', [0.36, 0.0, 0.0, 0.16])
+    outcome, state = faults.expect_set(DRONE_STATE, [good])
+    assert outcome.accepted and state.model['system.Sigma'] == [0.36, 0.0, 0.0, 0.16]
+    outcome, _ = faults.expect_set(DRONE_STATE, [good, bad])
+    assert not outcome.accepted  # all or nothing
+
+
+def test_judge_result_flags_wrong_outcomes():
+    refuse = faults.Outcome(False, field='horizon')
+    assert faults.judge_result(refuse, SetParametersResult(successful=True), [])
+    assert faults.judge_result(refuse, SetParametersResult(successful=False), [])
+    assert faults.judge_result(refuse, SetParametersResult(
+        successful=False, reason='sample_time: horizon 1.05 is not ...'), [])
+    assert not faults.judge_result(refuse, SetParametersResult(
+        successful=False, reason='horizon: must be > 0, got -1.0'), [])
+    assert faults.judge_result(faults.Outcome(True), SetParametersResult(
+        successful=False, reason='x'), [])
+
+
+def test_timeline_allows_only_the_models_that_could_serve():
+    timeline = faults.Timeline(DRONE_STATE)
+    timeline.add(10.0, 11.0, DRONE_STATE)
+    timeline.add(20.0, 21.0, DRONE_STATE)
+    assert timeline.allowed(5.0, 6.0) == [0]
+    assert timeline.allowed(10.5, 10.6) == [0, 1]
+    assert timeline.allowed(12.0, 13.0) == [1]
+    assert timeline.allowed(12.0, 20.5) == [1, 2]
+    assert timeline.allowed(22.0, 23.0) == [2]
+
+
+def test_a_concurrent_answer_from_a_refused_model_is_flagged():
+    timeline = faults.Timeline(DRONE_STATE)
+    prober = faults.Prober(None, TIMEOUT)
+    refused = faults.State(dict(DRONE_STATE.model, **{'system.Sigma': [1.0, 0.0, 0.0, 1.0]}))
+    case = fuzz.Case('snr', {})
+    for state, mixed in ((DRONE_STATE, 0), (refused, 1)):
+        result = fuzz.Oracle(faults.model_of(state)).expect(case).result
+        response = conversions.success(ComputeSnr.Response(), result)
+        prober.records = [(1.0, 2.0, case, response)]
+        counts, _ = faults.check_prober(prober, timeline)
+        assert counts['mixed or stale'] == mixed
+
+
+# -- every fault, once ---------------------------------------------------------------------
+
+@pytest.mark.parametrize('label', LABELS)
+def test_fault_is_refused_and_the_model_keeps_serving(client, label):
+    rng = random.Random(label)
+    state = DRONE_STATE
+    reset = faults.Update([faults.Change(name, value, faults.UpdateGenerator._array_type(value))
+                           for name, value in state.model.items()]
+                          + [faults.Change(name, value)
+                             for name, value in faults.NODE_DEFAULTS.items()], True, 'reset')
+    assert all(r.successful for r in faults.send(client, reset, TIMEOUT))
+    update = faults.UpdateGenerator(rng, BASES).invalid(state, label)
+    outcome, after = faults.expect_set(state, update.changes)
+    assert not outcome.accepted, f'{label} is no fault of the drone model'
+    results = faults.send(client, update, TIMEOUT)
+    assert results is not None and len(results) == 1
+    problem = faults.judge_result(outcome, results[0], [])
+    assert problem is None, f'{update.describe()}: {problem}'
+    assert results[0].reason, 'refused without a reason'
+    assert faults.check_values(client, after, TIMEOUT) == []
+    assert faults.check_probes(client, after, rng, TIMEOUT) == []
+
+
+# -- random sequences with a concurrent client -------------------------------------------------
+
+def test_random_sequences_never_serve_a_mix(client, node):
+    tally = faults.Tally()
+    with RosClient('test_parameter_faults_prober') as other:
+        assert fuzz.wait_services(other)
+        state = faults.State(BASES['drone_altitude.yaml'])
+        timeline = faults.Timeline(state)
+        prober = faults.Prober(other, TIMEOUT, limit=5000)
+        prober.start()
+        try:
+            for index in range(6):
+                state = faults.run_sequence(client, index, 2, 8, state, BASES, tally, TIMEOUT,
+                                            timeline)
+        finally:
+            prober.stop_event.set()
+            prober.join(2 * TIMEOUT)
+    counts, failures = faults.check_prober(prober, timeline)
+    print(f'\n{tally.counts["updates"]} updates ({tally.counts["accepted"]} accepted, '
+          f'{tally.counts["refused"]} refused); concurrent answers {counts["answers"]}, '
+          f'{counts["while an update was being applied"]} during an update')
+    assert tally.counts['failures'] == 0, '\n'.join(tally.failures)
+    assert tally.counts['accepted'] > 10 and tally.counts['refused'] > 10
+    assert prober.lost == 0
+    assert counts['answers'] > 20 and counts['mixed or stale'] == 0, failures
+
+
+def test_node_survived_the_faults(node, client):
+    assert node.alive
+    assert not fuzz.log_alarms(node.stderr())
