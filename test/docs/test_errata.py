@@ -1,0 +1,51 @@
+"""
+Checks of the ``docs/errata.md`` items that no other test module covers (items 8 and 9).
+
+Each check computes the stated fact independently (closed forms, scipy) and,
+where the engine computes the quantity, compares the engine with it.
+"""
+
+import math
+
+import numpy as np
+import pytest
+from qeelgs_ros.engine import Model, Solver
+from scipy.special import ndtri
+
+
+def binary_divergence(p1, p0):
+    """``kl(p1 ‖ p0)`` of two Bernoulli laws [nats]."""
+    return p1 * math.log(p1 / p0) + (1.0 - p1) * math.log((1.0 - p1) / (1.0 - p0))
+
+
+def open_loop_minimum(p1, p0):
+    """``(Phi^-1(p1) - Phi^-1(p0))^2 / 2``: the open-loop minimum when ``R_T^2 = 1``."""
+    return 0.5 * float(ndtri(p1) - ndtri(p0)) ** 2
+
+
+def test_feedback_floor_is_below_the_open_loop_minimum():
+    # dx = u dt + dW on [0, 1]: V_T = W_c = T, so R_T^2 = 1 for w = 1.
+    model = Model.create(A=[[0.0]], B=[[1.0]], Sigma=[[1.0]], horizon=1.0, w=[1.0])
+    result = Solver(model).min_energy(p1=0.9, p0=0.5)
+    assert result.r2 == pytest.approx(1.0, rel=1e-14)
+    assert result.e_min == pytest.approx(open_loop_minimum(0.9, 0.5), rel=1e-13)
+    assert round(result.e_min, 4) == 0.8212
+    assert round(binary_divergence(0.9, 0.5), 4) == 0.3681
+    grid = np.linspace(0.01, 0.99, 41)
+    for p0 in grid:
+        for p1 in grid:
+            if p1 != p0:
+                assert binary_divergence(p1, p0) < open_loop_minimum(p1, p0), (p1, p0)
+
+
+@pytest.mark.xfail(strict=True, reason='errata item 9 is not yet followed by the engine: the '
+                                       'rank of M is cut on the singular values of '
+                                       'Sigma^-1/2 B')
+def test_rank_of_m_is_decided_by_b():
+    # B = I: M = Sigma^-1 is invertible, B M^+ B^T = Sigma, so W_c = V_T and R_T^2 = 1 for any w.
+    Sigma = np.diag([1.0, 1e-12])
+    model = Model.create(A=-np.eye(2), B=np.eye(2), Sigma=Sigma, horizon=1.0, w=[1.0, 0.0])
+    solver = Solver(model)
+    np.testing.assert_allclose(solver.cache.horizon(1.0).W, solver.cache.horizon(1.0).V,
+                               rtol=1e-10)
+    assert solver.snr().r2 == pytest.approx(1.0, rel=1e-10)
