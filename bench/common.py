@@ -28,8 +28,12 @@ import numpy as np
 
 #: Root of the repository (the parent of ``bench/``).
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+#: Where a run writes by default (gitignored): results, page and figures.
+OUT_DIR = os.path.join(ROOT, 'bench', 'out')
 #: Where the figures go by default.
-DEFAULT_FIGURES = os.path.join(ROOT, 'docs', 'figures', 'benchmarks')
+DEFAULT_FIGURES = os.path.join(OUT_DIR, 'figures')
+#: The figures of the committed page (``run_all.py --publish``).
+DOCS_FIGURES = os.path.join(ROOT, 'docs', 'figures', 'benchmarks')
 #: Environment variables that change BLAS behaviour; reported as found.
 BLAS_ENV_VARS = ('OPENBLAS_CORETYPE', 'OPENBLAS_L2_SIZE', 'OPENBLAS_NUM_THREADS',
                  'OMP_NUM_THREADS', 'MKL_NUM_THREADS')
@@ -549,27 +553,42 @@ def md_table(headers, rows):
     return lines
 
 
+def target_texts(item):
+    """``(measured, limit)`` texts of a :func:`target` record, with their unit."""
+    measured = item['measured']
+    if item['unit'] == 's' and isinstance(measured, (int, float)):
+        return fmt_time(measured), fmt_time(item['limit'])
+    unit = f" {item['unit']}" if item['unit'] else ''
+    return (fmt_value(measured) + (unit if measured is not None else ''),
+            fmt_value(item['limit']) + unit)
+
+
 def targets_md(targets):
     """Markdown table of the targets of a section with their PASS / MISS status."""
     rows = []
     for item in targets:
-        measured = item['measured']
-        if item['unit'] == 's' and isinstance(measured, (int, float)):
-            measured_text, limit_text = fmt_time(measured), fmt_time(item['limit'])
-        else:
-            unit = f" {item['unit']}" if item['unit'] else ''
-            measured_text = fmt_value(measured) + (unit if measured is not None else '')
-            limit_text = fmt_value(item['limit']) + unit
+        measured_text, limit_text = target_texts(item)
         rows.append([item['text'], f"{item['sense']} {limit_text}", measured_text,
                      f"**{item['status']}**", item.get('basis', '')])
     return md_table(['target', 'limit', 'measured', 'status', 'basis'], rows)
 
 
+def described_table(description, headers, records, cells):
+    """
+    Return a section's description, a blank line and its table: one row per record.
+
+    ``cells(record, times)`` returns the cells of one row; ``times`` is the
+    record's ``time_s`` dictionary (the timing summaries of that row).
+    """
+    return [description, ''] + md_table(headers, [cells(record, record['time_s'])
+                                                  for record in records])
+
+
 def environment_md(env, reps_note=None):
-    """Markdown lines describing where and how a section was measured."""
-    lines = [f'- machine: {machine_text(env)}; load average at start {env.get("loadavg_1_5_15")}',
+    """Markdown lines describing where and how a section was measured (no dates)."""
+    lines = [f'- machine: {machine_text(env)}',
              f'- BLAS (threadpoolctl): {blas_text(env)}; {env_vars_text(env)}',
-             f'- versions: {versions_text(env)}; measured {env.get("timestamp_utc")}']
+             f'- versions: {versions_text(env)}']
     probe = env.get('lapack_probe_expm4_s')
     if isinstance(probe, dict):
         end = env.get('lapack_probe_end_s')

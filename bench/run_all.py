@@ -1,18 +1,23 @@
 #!/usr/bin/env python3
 """
-Run the benchmark suite; write ``bench/results.json`` and render ``docs/benchmarks.md`` from it.
+Run the benchmark suite; write the results (JSON) and render the benchmark page from them.
 
 Usage (from the repository root)::
 
     python bench/run_all.py                    # full suite (`make bench`), under 10 minutes
     python bench/run_all.py --quick            # reduced sizes and repetitions, under 1 minute
     python bench/run_all.py --only gramians    # one section, merged into the existing results
-    python bench/run_all.py --render-only      # regenerate the docs from the existing results
+    python bench/run_all.py --publish          # the committed page (`make bench-docs`)
+    python bench/run_all.py --publish --from-results   # re-render it from bench/results.json
 
-Options: ``--output PATH`` (results JSON), ``--docs PATH`` (Markdown),
-``--figures DIR`` (PNG files), ``--blas-threads N`` (limit BLAS threads with
-threadpoolctl for the whole run and record it; by default the BLAS settings
-are left as found and only reported).
+Where it writes: by default ``bench/out/results.json``, ``bench/out/benchmarks.md``
+and ``bench/out/figures/`` (gitignored); with ``--publish`` the committed
+``bench/results.json``, ``docs/benchmarks.md`` and ``docs/figures/benchmarks/``.
+``--output PATH`` (results JSON), ``--docs PATH`` (Markdown) and ``--figures DIR``
+(PNG files) override either.  ``--from-results`` (alias ``--render-only``) runs
+nothing and renders the page from the results file.  ``--blas-threads N``
+limits BLAS threads with threadpoolctl for the whole run and records it; by
+default the BLAS settings are left as found and only reported.
 
 Sections, in order: gramians, horizon, queries, trajectories (modules in this
 directory), then node and montecarlo, which are picked up when
@@ -29,8 +34,10 @@ Their dictionaries are rendered generically: ``summary`` (text), ``targets``
 ``figures`` (paths of PNG files) and ``rows`` / ``table`` (a list of flat
 records) are shown as such; other scalar entries are listed as key-value pairs.
 
-The docs are produced from the results file alone, so they state nothing
-that the file does not contain.
+The page opens with one summary table (every target of every section: what,
+measured, target, pass), states the machine once, and gives the details per
+section after it.  It is produced from the results file alone, so it states
+nothing that the file does not contain.
 """
 
 import argparse
@@ -54,8 +61,9 @@ SECTIONS = (
     ('montecarlo', 'bench.bench_montecarlo', 'Monte Carlo validation', False),
 )
 NAMES = tuple(section[0] for section in SECTIONS)
-DEFAULT_OUTPUT = os.path.join(ROOT, 'bench', 'results.json')
-DEFAULT_DOCS = os.path.join(ROOT, 'docs', 'benchmarks.md')
+#: The committed results and page, written only with ``--publish`` (``make bench-docs``).
+PUBLISHED_OUTPUT = os.path.join(ROOT, 'bench', 'results.json')
+PUBLISHED_DOCS = os.path.join(ROOT, 'docs', 'benchmarks.md')
 SCHEMA = 1
 
 
@@ -312,12 +320,9 @@ def _render_external(common, section, docs_dir):
     if isinstance(result.get('summary'), str):
         lines += [result['summary'], '']
     targets = result.get('targets')
-    if isinstance(targets, list) and targets:
-        if all(isinstance(t, dict) and {'text', 'limit', 'measured', 'status', 'unit',
-                                        'sense'} <= set(t) for t in targets):
-            lines += common.targets_md(targets) + ['']
-        else:
-            lines += ['Targets:', ''] + _rows_table(common, targets) + ['']
+    # Well-formed targets are in the summary table; show the others as they are.
+    if isinstance(targets, list) and targets and len(_targets(section)) < len(targets):
+        lines += ['Targets:', ''] + _rows_table(common, targets) + ['']
     for key in ('rows', 'table'):
         if isinstance(result.get(key), list):
             lines += _rows_table(common, result[key]) + ['']
@@ -339,6 +344,48 @@ def _render_section(common, module_name, own, section, docs_dir):
     return module.render(section, docs_dir)
 
 
+def _targets(section):
+    """The well-formed target records of a section (own or external), possibly none."""
+    targets = section.get('targets')
+    if targets is None and isinstance(section.get('result'), dict):
+        targets = section['result'].get('targets')
+    return [t for t in targets or [] if isinstance(t, dict)
+            and {'text', 'limit', 'measured', 'status', 'unit', 'sense'} <= set(t)]
+
+
+def _summary_rows(common, sections):
+    """One row per target of every section: the one-screen summary at the top of the page."""
+    rows = []
+    for index, (name, _, _, _) in enumerate(SECTIONS, start=1):
+        section = sections.get(name) or {}
+        targets = _targets(section)
+        if not targets:
+            rows.append([f'{index}. {name}', '–', '–', '–',
+                         f"**{section.get('status', 'not run')}**"])
+        for item in targets:
+            measured, limit = common.target_texts(item)
+            rows.append([f'{index}. {name}', item['text'], measured,
+                         f"{item['sense']} {limit}", f"**{item['status']}**"])
+    return common.md_table(['section', 'what', 'measured', 'target', 'pass'], rows)
+
+
+def _basis_lines(section):
+    """How each target of a section was judged (the summary table leaves this out)."""
+    return [f"- {item['text']}: {item['basis']}" for item in _targets(section)
+            if item.get('basis')]
+
+
+def _machine_differences(common, env, section):
+    """Lines for what differs between a section's machine and the page's one (usually none)."""
+    own = section.get('environment') or {}
+    lines = []
+    for label, text in (('machine', common.machine_text), ('BLAS', common.blas_text),
+                        ('versions', common.versions_text)):
+        if own and text(own) != text(env):
+            lines.append(f'- {label} for this section: {text(own)}')
+    return lines
+
+
 def render_docs(results, docs_path):
     """Write the Markdown report from ``results`` alone."""
     common = _common()
@@ -346,75 +393,67 @@ def render_docs(results, docs_path):
     sections = results.get('sections', {})
     env = results.get('environment', {})
     quick_any = any(s.get('quick') for s in sections.values())
-    run_ids = sorted({s.get('run_id') for s in sections.values() if s.get('run_id')})
+    run_ids = {s.get('run_id') for s in sections.values() if s.get('run_id')}
     lines = ['# Benchmarks', '',
              '<!-- Generated by bench/run_all.py from bench/results.json; do not edit. -->', '',
-             'Reproduce everything with `make bench` (that is, `python bench/run_all.py`; the '
-             'full suite is meant to take under 10 minutes), one section with '
-             '`python bench/run_all.py --only NAME`, a reduced run with `--quick` (meant to '
-             'take under 1 minute). The run times of the sections are in the summary below. '
-             'This page is rendered from `bench/results.json` only.', '',
-             'How to read the numbers: performance claims are ratios of timings taken in one '
-             'run on one machine, interleaved repetition by repetition; every timing is the '
-             'median with min–max over repetitions. Absolute times are listed beside the '
-             'ratios and hold for that machine and run only; targets stated in absolute time '
-             'are judged on them and say so. Each section lists the machine, the BLAS '
-             'libraries with their thread counts (threadpoolctl), the BLAS environment '
-             'variables as found, the versions, the repetitions, how much of the CPUs other '
-             'processes used meanwhile, and a LAPACK probe (one 4 x 4 `scipy.linalg.expm`, '
-             'microseconds of arithmetic: when it takes milliseconds, the call waited for a '
-             'CPU, held by other processes or by the spinning worker threads of another BLAS '
-             'thread pool of the same process).', '']
-    limit = results.get('blas_threads_limit')
-    lines += [('BLAS settings were left as found (nothing set or changed by the suite).'
-               if limit is None else
-               f'BLAS threads were limited to {limit} with threadpoolctl for the last run '
-               '(`--blas-threads`); the environment variables were left as found.'), '']
+             '> **This page is generated** by `bench/run_all.py` from `bench/results.json`; '
+             'edit the generator, not the page. `make bench-docs` reruns the suite and '
+             'rewrites both; `python bench/run_all.py --publish --from-results` renders the '
+             'page again from the committed results. `make bench` writes to `bench/out/` '
+             'only.', '']
     if quick_any:
         lines += ['> **Quick mode**: at least one section below was run with `--quick` '
                   '(smaller sizes, fewer repetitions); targets at sizes it leaves out read '
                   'NOT MEASURED.', '']
+    lines += ['## Summary', ''] + _summary_rows(common, sections) + ['']
+    lines += ['## Machine', ''] + common.environment_md(env)
+    limit = results.get('blas_threads_limit')
+    lines += ['- BLAS settings: ' + ('left as found (nothing set or changed by the suite)'
+                                     if limit is None else
+                                     f'threads limited to {limit} with threadpoolctl '
+                                     '(`--blas-threads`)')]
     if len(run_ids) > 1:
-        lines += [f'> Sections come from {len(run_ids)} separate runs ({", ".join(run_ids)}); '
-                  'ratios are only ever formed within one section.', '']
-    lines += ['## Summary', '']
-    rows = []
-    for index, (name, module_name, title, own) in enumerate(SECTIONS, start=1):
-        section = sections.get(name)
-        if section is None:
-            rows.append([index, title, 'not run', '–', '–', '–', f'`{_command(name)}`'])
-            continue
-        rows.append([index, section.get('title', title), section.get('status'),
-                     _status_counts(section), common.fmt_time(section.get('elapsed_s', 0.0)),
-                     _load_text(common, section), f"`{section.get('command', _command(name))}`"])
-    lines += common.md_table(['#', 'section', 'status', 'targets', 'run time',
-                              'machine load during the section', 'command'], rows)
-    lines += ['', '## Machine (last run)', ''] + common.environment_md(env)
-    lines += [f"- last run: `{results.get('command')}` at {results.get('generated_utc')}, "
-              f"{common.fmt_time(results.get('elapsed_s', 0.0))} in all", '']
+        lines.append(f'- the sections come from {len(run_ids)} separate runs of the suite; '
+                     'ratios are only ever formed within one section')
+    lines.append('')
     lines += _pools_note(common, env)
+    lines += ['## How the numbers are taken', '',
+              'Performance claims are ratios of timings taken in one run on one machine, '
+              'interleaved repetition by repetition (the ratio of each repetition is formed '
+              'from samples taken moments apart); every timing is the median with min–max '
+              'over repetitions. Absolute times hold for the machine above only; targets '
+              'stated in absolute time are judged on them and say so. Correctness rows are '
+              'relative differences against an independent computation. Each section lists '
+              'its repetitions, how much of the CPUs other processes used meanwhile, and, when '
+              'it was slow, a LAPACK probe (one 4 x 4 `scipy.linalg.expm`: microseconds of '
+              'arithmetic; when it takes milliseconds, the call waited for a CPU).', '',
+              'Reproduce everything with `make bench` (`python bench/run_all.py`, meant to take '
+              'under 10 minutes; results in `bench/out/`), one section with '
+              '`python bench/run_all.py --only NAME`, a reduced run with `--quick` (meant to '
+              'take under 1 minute).', '']
     for index, (name, module_name, title, own) in enumerate(SECTIONS, start=1):
         section = sections.get(name)
         lines += [f'## {index}. {section.get("title", title) if section else title}', '']
         if section is None:
             lines += [f'Not run yet: `{_command(name)}`.', '']
             continue
-        lines += [f"Reproduce: `{section.get('command')}` (or `make bench` for the whole "
-                  f"suite). Status: **{section.get('status')}**"
-                  + (', quick mode' if section.get('quick') else '') + '.', '']
+        lines += [f"Reproduce: `{section.get('command')}`. Status: **{section.get('status')}**"
+                  + (', quick mode' if section.get('quick') else '')
+                  + f"; run time {common.fmt_time(section.get('elapsed_s', 0.0))}.", '']
         if section.get('status') != 'ok':
             reason = section.get('reason') or section.get('error') or ''
             lines += [f'Not measured: {reason}', '']
             if section.get('traceback'):
                 lines += ['```', section['traceback'].rstrip()[-3000:], '```', '']
             continue
-        env_section = dict(section.get('environment', {}))
-        env_section['lapack_probe_end_s'] = section.get('lapack_probe_end_s')
-        lines += common.environment_md(env_section, section.get('reps_note'))
+        lines += _machine_differences(common, env, section)
+        if section.get('reps_note'):
+            lines.append(f"- repetitions: {section['reps_note']}")
         lines += [f'- machine load during the section: {_load_text(common, section)}', '']
         lines += _stall_note(common, section, sections)
-        if own and section.get('targets'):
-            lines += ['Targets:', ''] + common.targets_md(section['targets']) + ['']
+        basis = _basis_lines(section)
+        if basis:
+            lines += ['How the targets were judged:', ''] + basis + ['']
         try:
             lines += _render_section(common, module_name, own, section, docs_dir)
         except Exception as error:  # the page must still be written
@@ -428,34 +467,48 @@ def render_docs(results, docs_path):
         handle.write('\n'.join(lines).rstrip() + '\n')
 
 
+def destinations(args, common):
+    """``(results, page, figures)`` paths: ``bench/out/`` unless ``--publish``; overrides win."""
+    if args.publish:
+        defaults = (PUBLISHED_OUTPUT, PUBLISHED_DOCS, common.DOCS_FIGURES)
+    else:
+        defaults = (os.path.join(common.OUT_DIR, 'results.json'),
+                    os.path.join(common.OUT_DIR, 'benchmarks.md'), common.DEFAULT_FIGURES)
+    return (args.output or defaults[0], args.docs or defaults[1], args.figures or defaults[2])
+
+
 def main(argv=None):
     """Command line entry point; returns the exit status."""
     parser = argparse.ArgumentParser(description='Run the qeelgs_ros benchmark suite.')
     parser.add_argument('--quick', action='store_true',
                         help='reduced sizes and repetitions (under 1 minute)')
-    parser.add_argument('--output', default=DEFAULT_OUTPUT, help='results JSON file')
-    parser.add_argument('--docs', default=DEFAULT_DOCS, help='Markdown report to render')
-    parser.add_argument('--figures', default=None,
-                        help='directory of the PNG figures (default docs/figures/benchmarks)')
+    parser.add_argument('--publish', action='store_true',
+                        help='write the committed bench/results.json, docs/benchmarks.md and '
+                             'docs/figures/benchmarks/ (make bench-docs) instead of bench/out/')
+    parser.add_argument('--output', default=None, help='results JSON file')
+    parser.add_argument('--docs', default=None, help='Markdown report to render')
+    parser.add_argument('--figures', default=None, help='directory of the PNG figures')
     parser.add_argument('--only', action='append', choices=NAMES, metavar='NAME',
                         help=f'run only this section (repeatable): {", ".join(NAMES)}')
-    parser.add_argument('--render-only', action='store_true',
-                        help='only render the docs from the existing results file')
+    parser.add_argument('--from-results', '--render-only', dest='from_results',
+                        action='store_true',
+                        help='run nothing: render the page from the existing results file')
     parser.add_argument('--blas-threads', type=int, default=None,
                         help='limit BLAS threads (threadpoolctl) for this run; default: as found')
     args = parser.parse_args(argv)
     common = _common()
-    if args.render_only:
-        results = _load(args.output)
+    output, docs, figures = destinations(args, common)
+    if args.from_results:
+        results = _load(output)
         if results is None:
-            parser.error(f'{args.output} is missing or not a results file')
-        render_docs(results, args.docs)
+            parser.error(f'{output} is missing or not a results file')
+        render_docs(results, docs)
+        print(f'rendered {docs} from {output}', file=sys.stderr)
         return 0
     names = [name for name in NAMES if name in args.only] if args.only else list(NAMES)
-    figures = args.figures or common.DEFAULT_FIGURES
-    results = run_suite(names, args.quick, figures, args.output, args.blas_threads)
-    render_docs(results, args.docs)
-    print(f"wrote {args.output} and {args.docs} in {results['elapsed_s']:.1f} s", file=sys.stderr)
+    results = run_suite(names, args.quick, figures, output, args.blas_threads)
+    render_docs(results, docs)
+    print(f"wrote {output} and {docs} in {results['elapsed_s']:.1f} s", file=sys.stderr)
     failed = [name for name, _, _, own in SECTIONS
               if own and name in names and results['sections'][name].get('status') == 'error']
     return 1 if failed else 0
