@@ -345,7 +345,7 @@ def _render_section(common, module_name, own, section, docs_dir):
 
 
 def _targets(section):
-    """The well-formed target records of a section (own or external), possibly none."""
+    """Return the well-formed target records of a section (own or external), possibly none."""
     targets = section.get('targets')
     if targets is None and isinstance(section.get('result'), dict):
         targets = section['result'].get('targets')
