@@ -12,22 +12,15 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-import os
-
 from ament_flake8.main import main_with_errors
 import pytest
-from support.paths import ROOT
-
-
-# Our own sources only: not .venv/ or colcon's build/, install/ and log/.
-SOURCES = ['qeelgs_ros', 'test', 'bench', 'tools', 'scripts', 'launch', 'setup.py']
+from support.paths import source_paths
 
 
 @pytest.mark.flake8
 @pytest.mark.linter
 def test_flake8():
-    paths = [os.path.join(ROOT, p) for p in SOURCES if os.path.exists(os.path.join(ROOT, p))]
-    rc, errors = main_with_errors(argv=paths)
+    rc, errors = main_with_errors(argv=source_paths())
     assert rc == 0, \
         'Found %d code style errors / warnings:\n' % len(errors) + \
         '\n'.join(errors)

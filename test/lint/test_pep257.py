@@ -12,20 +12,13 @@
 # See the License for the specific language governing permissions and
 # limitations under the License.
 
-import os
-
 from ament_pep257.main import main
 import pytest
-from support.paths import ROOT
-
-
-# Our own sources only: not .venv/ or colcon's build/, install/ and log/.
-SOURCES = ['qeelgs_ros', 'test', 'bench', 'tools', 'scripts', 'launch', 'setup.py']
+from support.paths import source_paths
 
 
 @pytest.mark.linter
 @pytest.mark.pep257
 def test_pep257():
-    paths = [os.path.join(ROOT, p) for p in SOURCES if os.path.exists(os.path.join(ROOT, p))]
-    rc = main(argv=paths)
+    rc = main(argv=source_paths())
     assert rc == 0, 'Found code style errors / warnings'

@@ -7,14 +7,13 @@ and 1, arrays of the wrong length, empty and of 10^6 elements, zero ``w``,
 both ``p1`` and ``q1``, and arbitrary mode strings.  Each answer must be the
 engine's (bit for bit, or within a relative 1e-12) or a refusal naming the
 field the engine names; the node must answer every request and stay up with
-a clean log.  The checks are those of ``tools/fuzz_services.py`` (the long
-run); the first tests show that they catch a wrong answer.
+a clean log.  The checks are those of :mod:`support.fuzz`; the first tests
+show that they catch a wrong answer.  The long run (``-m slow``, options in
+``--fuzz-args``; ``tools/fuzz_services.py``) sends 10,000 requests.
 """
 
-import importlib
 import math
 import os
-import sys
 import time
 
 from hypothesis import given, HealthCheck, settings, strategies as st
@@ -24,12 +23,8 @@ from qeelgs_interfaces.msg import StateEstimate
 from qeelgs_interfaces.srv import ComputeMinEnergy, ComputeProbability, ComputeSnr
 from qeelgs_ros.params.config import load_model
 from rclpy.qos import QoSProfile, ReliabilityPolicy
-from support.paths import ROOT
-from support.ros_harness import DRONE, RosClient, serve
-
-sys.path.insert(0, os.path.join(ROOT,
-                                'tools'))
-fuzz = importlib.import_module('fuzz_services')
+from support import fuzz
+from support.ros_harness import DRONE
 
 pytestmark = pytest.mark.ros
 
@@ -37,19 +32,6 @@ N = 2  # the drone model's state dimension
 TIMEOUT = 20.0
 EXAMPLES = settings(max_examples=50, deadline=None, database=None,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
-
-
-@pytest.fixture(scope='module')
-def node(ros):
-    yield from serve(DRONE)
-
-
-@pytest.fixture(scope='module')
-def client(node):
-    with RosClient('test_fuzz_client') as ros_client:
-        assert fuzz.wait_services(ros_client), node.stderr()
-        yield ros_client
-        fuzz.release_actions(ros_client)
 
 
 @pytest.fixture(scope='module')
@@ -192,28 +174,11 @@ def cases(service):
         lambda fields: fuzz.Case(service, fields))
 
 
+@pytest.mark.parametrize('service', ['energy', 'snr', 'probability', 'plan'])
 @EXAMPLES
-@given(case=cases('energy'))
-def test_any_min_energy_request(client, oracle, case):
-    check(client, oracle, case)
-
-
-@EXAMPLES
-@given(case=cases('snr'))
-def test_any_snr_request(client, oracle, case):
-    check(client, oracle, case)
-
-
-@EXAMPLES
-@given(case=cases('probability'))
-def test_any_probability_request(client, oracle, case):
-    check(client, oracle, case)
-
-
-@EXAMPLES
-@given(case=cases('plan'))
-def test_any_plan_request(client, oracle, case):
-    check(client, oracle, case)
+@given(data=st.data())
+def test_any_request(client, oracle, service, data):
+    check(client, oracle, data.draw(cases(service), label='case'))
 
 
 @pytest.mark.skipif((os.cpu_count() or 1) < 2 or any(
@@ -272,3 +237,8 @@ def test_node_survived_with_a_clean_log(node, client, oracle):
         check(client, oracle, case)
     assert node.alive
     assert not fuzz.log_alarms(node.stderr())
+
+
+@pytest.mark.slow
+def test_long_run(ros, run_args):
+    assert fuzz.run(fuzz.parser().parse_args(run_args('fuzz'))) == 0

@@ -6,42 +6,22 @@ process, each its own node and executor) send 100 mixed requests each while
 an ExecutePlan goal streams commands at 100 Hz and the model is switched
 between A and B; every answer must equal the engine's on A or on B, and the
 command stream must have no gap.  The same code with 8 clients x 1,000
-requests in separate processes is ``tools/load_test.py``.  Latencies are
-printed, never asserted.
+requests in separate processes is the long run (``-m slow``, options in
+``--load-args``; ``tools/load_test.py``).  Latencies are printed, never
+asserted.
 """
 
-import argparse
-import importlib
 import os
-import sys
 import time
 
 import pytest
 from qeelgs_interfaces.srv import ComputeMinEnergy, PlanTrajectory
-from support.paths import ROOT
-from support.ros_harness import DRONE, RosClient, serve
-
-sys.path.insert(0, os.path.join(ROOT,
-                                'tools'))
-fuzz = importlib.import_module('fuzz_services')
-load = importlib.import_module('load_test')
+from support import fuzz, load
 
 pytestmark = pytest.mark.ros
 
 TIMEOUT = 20.0
 DEPTH = load.DEFAULT_CLIENT_DEPTH
-
-
-@pytest.fixture(scope='module')
-def node(ros):
-    yield from serve(DRONE)
-
-
-@pytest.fixture(scope='module')
-def client(node):
-    with RosClient('test_load_monitor') as ros_client:
-        assert fuzz.wait_services(ros_client), node.stderr()
-        yield ros_client
 
 
 @pytest.fixture(scope='module')
@@ -90,8 +70,8 @@ def test_concurrent_clients_stream_and_switches(client):
     results = load.run_load(client, clients=4, requests=100, seed=3, dt=0.01,
                             stream_seconds=60.0, switch_period=0.05, timeout=TIMEOUT,
                             max_seconds=60.0, processes=False, depth=DEPTH)
-    args = argparse.Namespace(clients=4, requests=100, seed=3, dt=0.01, threads=True,
-                              client_depth=DEPTH)
+    args = load.parser().parse_args(['--clients', '4', '--requests', '100', '--seed', '3',
+                                     '--threads'])
     text = load.report(args, os.environ['ROS_DOMAIN_ID'], results, False, [], 0, 0.0)
     print('\n' + text)
     counts, _, failures = load.summarize(results)
@@ -144,3 +124,8 @@ def test_node_survived_the_load(node, client, oracles):
         assert verdict.ok, verdict.detail
     assert node.alive
     assert not fuzz.log_alarms(node.stderr())
+
+
+@pytest.mark.slow
+def test_long_run(ros, run_args):
+    assert load.run(load.parser().parse_args(run_args('load'))) == 0

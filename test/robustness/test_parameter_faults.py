@@ -1,29 +1,22 @@
 """
 Parameter faults: invalid updates are refused with a reason, and no answer ever mixes models.
 
-One node subprocess serves the module.  Every fault of ``tools/parameter_faults.py``
+One node subprocess serves the module.  Every fault of :mod:`support.faults`
 is sent once (refused, the parameters and the answers stay as they were), then
 random sequences of valid and invalid updates run while a second client queries
 without pause; its answers must each come from one model that could have been
-serving at that moment.  The long run is ``tools/parameter_faults.py``.
+serving at that moment.  The long run (``-m slow``, options in ``--faults-args``;
+``tools/parameter_faults.py``) runs 300 sequences.
 """
 
-import importlib
-import os
 import random
-import sys
 
 import pytest
 from qeelgs_interfaces.srv import ComputeSnr
 from qeelgs_ros.node import conversions
 from rcl_interfaces.msg import SetParametersResult
-from support.paths import ROOT
-from support.ros_harness import DRONE, RosClient, serve
-
-sys.path.insert(0, os.path.join(ROOT,
-                                'tools'))
-fuzz = importlib.import_module('fuzz_services')
-faults = importlib.import_module('parameter_faults')
+from support import faults, fuzz
+from support.ros_harness import RosClient
 
 pytestmark = pytest.mark.ros
 
@@ -31,18 +24,6 @@ TIMEOUT = 20.0
 BASES = faults.base_parameters()
 DRONE_STATE = faults.State(BASES['drone_altitude.yaml'])
 LABELS = sorted(faults.UpdateGenerator(random.Random(0), BASES).faults(DRONE_STATE))
-
-
-@pytest.fixture(scope='module')
-def node(ros):
-    yield from serve(DRONE)
-
-
-@pytest.fixture(scope='module')
-def client(node):
-    with RosClient('test_parameter_faults_client') as ros_client:
-        assert fuzz.wait_services(ros_client), node.stderr()
-        yield ros_client
 
 
 # -- the checks can fail ----------------------------------------------------------------------
@@ -147,3 +128,8 @@ def test_random_sequences_never_serve_a_mix(client, node):
 def test_node_survived_the_faults(node, client):
     assert node.alive
     assert not fuzz.log_alarms(node.stderr())
+
+
+@pytest.mark.slow
+def test_long_run(ros, run_args):
+    assert faults.run(faults.parser().parse_args(run_args('faults'))) == 0

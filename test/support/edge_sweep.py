@@ -1,15 +1,17 @@
-#!/usr/bin/env python3
 """
 Sweep the numerical edge cases of the engine and print what held.
+
+The long run of ``test/engine/test_numerical_edges.py`` (its ``slow`` test,
+options in ``--edge-args``)::
 
     python tools/edge_cases.py            # full sweep (a few minutes)
     python tools/edge_cases.py --quick    # fewer sizes and seeds (well under a minute)
 
-Each row is one class of hostile input (the classes of
-test/test_numerical_edges.py, with more sizes and seeds).  Every case is
-answered by the engine and checked against an independent reference from that
-test module (50-digit mpmath Kronecker-Lyapunov, scipy's Lyapunov solver, the
-eigenbasis closed form, the O(N) recursion, dense pseudo-inverses, 50-digit
+Each row is one class of hostile input (the classes of that test module, with
+more sizes and seeds).  Every case is answered by the engine and checked
+against an independent reference of the test module (passed to :func:`main`:
+50-digit mpmath Kronecker-Lyapunov, scipy's Lyapunov solver, the eigenbasis
+closed form, the O(N) recursion, dense pseudo-inverses, 50-digit
 quantiles, closed forms), with the tolerance stated there.
 
 Columns: cases run; the largest relative error against the reference, the
@@ -28,35 +30,20 @@ wrong answer, else 0.
 
 import argparse
 from collections import Counter
-import importlib.util
 import math
-import os
 import re
 import sys
 import time
 import warnings
 
+from mpmath import mp
 import numpy as np
+from qeelgs_ros.engine import Model, ModelError, Solver
+from qeelgs_ros.engine.control import M_RANK_RTOL
+from qeelgs_ros.engine.solver import ACCURACY_RTOL
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-if ROOT not in sys.path:
-    sys.path.insert(0, ROOT)
-
-
-def _load_references():
-    path = os.path.join(ROOT, 'test', 'engine', 'test_numerical_edges.py')
-    spec = importlib.util.spec_from_file_location('numerical_edges', path)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-ref = _load_references()
-from qeelgs_ros.engine import Model, ModelError, Solver  # noqa: E402
-from qeelgs_ros.engine.control import M_RANK_RTOL  # noqa: E402
-from qeelgs_ros.engine.solver import ACCURACY_RTOL  # noqa: E402
-
-mp = ref.mp
+#: The module of the references and tolerances (``test_numerical_edges``), set by :func:`main`.
+ref = None
 
 
 class Case:
@@ -755,14 +742,24 @@ def format_table(rows, codes):
     return '\n'.join(lines)
 
 
-def main(argv=None):
-    """Command line entry point; returns the exit status."""
-    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0].strip(),
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument('--quick', action='store_true', help='fewer sizes and seeds')
-    parser.add_argument('--only', nargs='*', help='run only the classes whose name contains '
-                        'one of these words')
-    args = parser.parse_args(argv)
+def parser():
+    """Return the parser of the sweep's options."""
+    options = argparse.ArgumentParser(description=__doc__.strip().split('\n\n')[0])
+    options.add_argument('--quick', action='store_true', help='fewer sizes and seeds')
+    options.add_argument('--only', nargs='*', help='run only the classes whose name contains '
+                         'one of these words')
+    return options
+
+
+def main(references, argv=()):
+    """
+    Run the sweep against ``references`` (the module of the references); return the exit status.
+
+    ``argv`` holds the options of :func:`parser`.
+    """
+    global ref
+    ref = references
+    args = parser().parse_args(list(argv))
     start = time.perf_counter()
     rows, codes = run(args.quick, args.only)
     print(format_table(rows, codes))
@@ -772,7 +769,3 @@ def main(argv=None):
           f'in {total:.0f} s; {len(failing)} row(s) with NaN/inf or wrong answers'
           + (f': {", ".join(r["name"] for r in failing)}' if failing else ''))
     return 1 if failing else 0
-
-
-if __name__ == '__main__':
-    sys.exit(main())

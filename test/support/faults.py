@@ -1,12 +1,15 @@
-#!/usr/bin/env python3
 """
 Random sequences of valid and invalid parameter updates; the node must never serve a mix.
+
+The update generator and the checks of the parameter fault tests, and their
+long run (:func:`run`, the ``slow`` test of
+``test/robustness/test_parameter_faults.py``)::
 
     python tools/parameter_faults.py                          # 300 sequences of 8 updates
     python tools/parameter_faults.py --sequences 20 --seed 4
     python tools/parameter_faults.py --seed 1 --only 37       # one sequence again
 
-The script starts ``qeelgs_node`` on ``config/drone_altitude.yaml`` (DDS
+The run starts ``qeelgs_node`` on ``config/drone_altitude.yaml`` (DDS
 discovery on loopback, its own ``ROS_DOMAIN_ID``).  Each sequence starts from
 one of the four files in ``config/`` (set atomically, dimensions change) and
 applies ``--length`` random updates through ``~/set_parameters_atomically``
@@ -41,10 +44,8 @@ answer differs, when anything is lost, or the node crashes or logs a
 traceback or an internal error; else 0.
 """
 
-import argparse
 from collections import Counter
 from dataclasses import dataclass, field
-import importlib
 import math
 import os
 import random
@@ -53,14 +54,8 @@ import threading
 import time
 
 import numpy as np
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-TOOLS = os.path.join(ROOT, 'tools')
-for _path in (ROOT, os.path.join(ROOT, 'test'), TOOLS):
-    if _path not in sys.path:
-        sys.path.insert(0, _path)
-
-fuzz = importlib.import_module('fuzz_services')
+from support import fuzz
+from support.paths import CONFIG
 
 CONFIGS = ('drone_altitude.yaml', 'planar_base.yaml', 'manipulator_joint_r.yaml',
            'reference_n3m2.yaml')
@@ -93,7 +88,7 @@ def plain_parameters(flat):
 def base_parameters():
     """Return the model values of the four parameter files, by file name."""
     from qeelgs_ros.params.config import load_parameter_file
-    return {name: plain_parameters(load_parameter_file(os.path.join(ROOT, 'config', name)))
+    return {name: plain_parameters(load_parameter_file(os.path.join(CONFIG, name)))
             for name in CONFIGS}
 
 
@@ -701,11 +696,9 @@ def run_sequence(ros_client, index, seed, length, state, bases, tally, timeout, 
 
 def run(args):
     """Start the node, run the sequences, print the summary; return the exit status."""
-    domain = fuzz.isolate_ros(args.domain_id)
-    import rclpy
+    domain = os.environ['ROS_DOMAIN_ID']
     from support.ros_harness import DRONE, NodeProcess, RosClient
     bases = base_parameters()
-    rclpy.init(args=[])
     node = NodeProcess(DRONE)
     tally = Tally()
     start = time.monotonic()
@@ -740,7 +733,6 @@ def run(args):
         code = node.stop() if node.alive else node.process.returncode
         alarms = fuzz.log_alarms(node.stderr())
         node.cleanup()
-        rclpy.try_shutdown()
     elapsed = time.monotonic() - start
     print(summary(args, domain, tally, prober_counts, prober_failures, prober_lost, alive, code,
                   alarms, elapsed))
@@ -784,18 +776,13 @@ def summary(args, domain, tally, prober_counts, prober_failures, prober_lost, al
     return '\n'.join(lines)
 
 
-def main(argv=None):
-    """Parse the arguments and run."""
-    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    parser.add_argument('--sequences', type=int, default=300,
-                        help='number of sequences (default 300)')
-    parser.add_argument('--length', type=int, default=8,
-                        help='updates per sequence after its reset (default 8)')
-    parser.add_argument('--only', type=int, default=None,
-                        help='run only this sequence (its updates depend on seed and index)')
-    fuzz.add_run_options(parser, 1800.0, 'start no sequence')
-    return run(parser.parse_args(argv))
-
-
-if __name__ == '__main__':
-    sys.exit(main())
+def parser():
+    """Return the parser of the long run's options."""
+    options = fuzz.run_parser(__doc__, 1800.0, 'start no sequence')
+    options.add_argument('--sequences', type=int, default=300,
+                         help='number of sequences (default 300)')
+    options.add_argument('--length', type=int, default=8,
+                         help='updates per sequence after its reset (default 8)')
+    options.add_argument('--only', type=int, default=None,
+                         help='run only this sequence (its updates depend on seed and index)')
+    return options

@@ -1,11 +1,14 @@
-#!/usr/bin/env python3
 """
 Send the node's services random and hostile requests and check every answer against the engine.
+
+The request generators, the oracle and the checks of the fuzz tests, and
+their long run (:func:`run`, the ``slow`` test of
+``test/robustness/test_fuzz_services.py``)::
 
     python tools/fuzz_services.py                       # 10,000 requests
     python tools/fuzz_services.py --requests 500 --seed 7
 
-The script starts ``qeelgs_node`` on ``config/drone_altitude.yaml`` (or ``--config``; DDS
+The run starts ``qeelgs_node`` on ``config/drone_altitude.yaml`` (or ``--config``; DDS
 discovery on loopback, its own ``ROS_DOMAIN_ID``), then sends the four
 services ``~/compute_min_energy``, ``~/compute_snr``, ``~/compute_probability``
 and ``~/plan_trajectory`` requests built from hostile values: NaN, +-inf,
@@ -47,10 +50,7 @@ import time
 
 import numpy as np
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-for _path in (ROOT, os.path.join(ROOT, 'test'), os.path.join(ROOT, 'test', 'support')):
-    if _path not in sys.path:
-        sys.path.insert(0, _path)
+from support.paths import ROOT
 
 #: Services under test: short name -> (ROS name under the node, service type name).
 SERVICES = {
@@ -84,34 +84,20 @@ ODD_LENGTHS = (1, 3, 4, 17)
 HUGE_LENGTH = 10 ** 6
 
 
-def add_run_options(parser, max_seconds, stop):
+def run_parser(description, max_seconds, stop):
     """
-    Add the options every tool shares: seed, timeout, time bound and domain id.
+    Return a parser of a long run with the options every run shares: seed, timeout, time bound.
 
+    ``description`` is the run's module docstring (its first line is used);
     ``stop`` says what the time bound stops (e.g. 'stop sending').
     """
+    parser = argparse.ArgumentParser(description=description.strip().split('\n\n')[0])
     parser.add_argument('--seed', type=int, default=1)
     parser.add_argument('--timeout', type=float, default=30.0,
                         help='seconds after which an unanswered request is lost (default 30)')
     parser.add_argument('--max-seconds', type=float, default=max_seconds,
                         help=f'{stop} after this many seconds (default {max_seconds:g})')
-    parser.add_argument('--domain-id', type=int, default=None,
-                        help='ROS_DOMAIN_ID (default 215 + pid %% 18)')
-
-
-def isolate_ros(domain_id=None, low=215, span=18):
-    """
-    Keep this process's ROS traffic on loopback, in its own domain; return the domain id.
-
-    The test runs use domains 1..101 (test/conftest.py); the tools use
-    ``low .. low + span - 1`` = 215..232, the other range that stays clear of
-    Linux's ephemeral ports (from the process id), unless ``domain_id`` is given.
-    """
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    os.environ.pop('ROS_STATIC_PEERS', None)
-    domain = int(domain_id) if domain_id is not None else low + os.getpid() % span
-    os.environ['ROS_DOMAIN_ID'] = str(domain)
-    return domain
+    return parser
 
 
 # -- requests ------------------------------------------------------------------------------
@@ -503,10 +489,13 @@ def call(ros_client, srv_type, name, request, timeout, depth=None):
     """
     ``call_async`` and a bounded wait; return (response or None when lost, seconds).
 
-    A request without an answer is removed from the client's pending table.
+    The request is sent once the service is matched (or ``timeout`` is spent).  A request
+    without an answer is removed from the client's pending table.
     """
     from support.ros_harness import wait_future
     client = service_client(ros_client, srv_type, name, depth)
+    if not client.service_is_ready():
+        client.wait_for_service(timeout_sec=timeout)
     start = time.perf_counter()
     future = client.call_async(request)
     try:
@@ -577,71 +566,10 @@ def fuzz_once(ros_client, oracle, case, tally, timeout):
 
 # -- ExecutePlan goals ---------------------------------------------------------------------
 
-_SAFE_ACTION_CLIENT = None
-
-
-def safe_action_client(node, action_type, name, **kwargs):
-    """
-    Return an ActionClient whose requests cannot lose their response to the spinning thread.
-
-    rclpy 7.1 (Jazzy) registers the future of a goal, cancel or result request
-    only after sending it; an executor spinning in another thread can take the
-    response first, log "Ignoring unexpected goal response" and leave the future
-    pending forever.  This subclass sends and registers under one lock that
-    ``execute`` also takes, so a response is handled only after its future exists.
-    """
-    global _SAFE_ACTION_CLIENT
-    if _SAFE_ACTION_CLIENT is None:
-        import threading
-        from rclpy.action import ActionClient
-
-        class SafeActionClient(ActionClient):
-            def __init__(self, *args, **options):
-                super().__init__(*args, **options)
-                self._send_lock = threading.Lock()
-
-            def send_goal_async(self, *args, **options):
-                with self._send_lock:
-                    return super().send_goal_async(*args, **options)
-
-            def _cancel_goal_async(self, goal_handle):
-                with self._send_lock:
-                    return super()._cancel_goal_async(goal_handle)
-
-            def _get_result_async(self, goal_handle):
-                with self._send_lock:
-                    return super()._get_result_async(goal_handle)
-
-            async def execute(self, taken_data):
-                with self._send_lock:
-                    pass  # a request being sent has registered its future now
-                await super().execute(taken_data)
-
-        _SAFE_ACTION_CLIENT = SafeActionClient
-    return _SAFE_ACTION_CLIENT(node, action_type, name, **kwargs)
-
-
 def send_goal(ros_client, goal, feedback, timeout):
-    """Send an ExecutePlan goal with a :func:`safe_action_client`; return the goal handle."""
-    from support.ros_harness import wait_future
+    """Send an ExecutePlan goal; return the accepted goal handle."""
     from qeelgs_interfaces.action import ExecutePlan
-    cache = ros_client.__dict__.setdefault('_safe_actions', {})
-    if 'execute_plan' not in cache:
-        cache['execute_plan'] = safe_action_client(ros_client.node, ExecutePlan,
-                                                   f'{ros_client.target}/execute_plan')
-    client = cache['execute_plan']
-    if not client.wait_for_server(timeout_sec=timeout):
-        raise TimeoutError('the ExecutePlan server is not available')
-    handle = wait_future(client.send_goal_async(goal, feedback_callback=feedback), timeout)
-    if not handle.accepted:
-        raise AssertionError('goal rejected')
-    return handle
-
-
-def release_actions(ros_client):
-    """Destroy the action clients that :func:`send_goal` made for ``ros_client``."""
-    for client in ros_client.__dict__.pop('_safe_actions', {}).values():
-        client.destroy()
+    return ros_client.send_goal(ExecutePlan, 'execute_plan', goal, feedback, timeout)
 
 
 def goal_of(case):
@@ -789,9 +717,8 @@ def percentile(values, q):
 
 
 def run(args):
-    """Start the node, fuzz it, print the summary; return the exit status."""
-    domain = isolate_ros(args.domain_id)
-    import rclpy
+    """Start the node, fuzz it, print the summary; return the exit status (rclpy initialized)."""
+    domain = os.environ['ROS_DOMAIN_ID']
     from support.ros_harness import DRONE, NodeProcess, RosClient
     from qeelgs_interfaces.msg import StateEstimate
     from qeelgs_ros.params.config import load_model
@@ -802,7 +729,6 @@ def run(args):
     model = load_model(config)
     oracle = Oracle(model)
     generator = Generator(rng, model.state_dim, huge_rate=args.huge_rate)
-    rclpy.init(args=[])
     node = NodeProcess(config)
     tally, goals = Tally(), Tally()
     crashes, logs = [], []
@@ -847,12 +773,10 @@ def run(args):
             for case in probe_cases():
                 fuzz_once(client, oracle, case, probes, args.timeout)
             alive = node.alive
-            release_actions(client)
     finally:
         code = node.stop() if node.alive else node.process.returncode
         logs.append(node.stderr())
         node.cleanup()
-        rclpy.try_shutdown()
     elapsed = time.monotonic() - start
     alarms = [line for text in logs for line in log_alarms(text)]
     print(summary(args, domain, tally, goals, probes, crashes, alarms, states_sent, alive, code,
@@ -900,23 +824,18 @@ def summary(args, domain, tally, goals, probes, crashes, alarms, states, alive, 
     return '\n'.join(lines)
 
 
-def main(argv=None):
-    """Parse the arguments and run."""
-    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    parser.add_argument('--requests', type=int, default=10_000,
-                        help='number of service requests (default 10000)')
-    parser.add_argument('--config', default=None,
-                        help='parameter file of the node (default config/drone_altitude.yaml)')
-    parser.add_argument('--goal-rate', type=float, default=0.01,
-                        help='ExecutePlan goals per service request, sent besides them '
-                             '(default 0.01)')
-    parser.add_argument('--huge-rate', type=float, default=0.02,
-                        help='share of the hostile arrays with 10^6 elements (default 0.02)')
-    parser.add_argument('--states', type=int, default=300,
-                        help='hostile ~/state messages at the end (default 300)')
-    add_run_options(parser, 1800.0, 'stop sending')
-    return run(parser.parse_args(argv))
-
-
-if __name__ == '__main__':
-    sys.exit(main())
+def parser():
+    """Return the parser of the long run's options."""
+    options = run_parser(__doc__, 1800.0, 'stop sending')
+    options.add_argument('--requests', type=int, default=10_000,
+                         help='number of service requests (default 10000)')
+    options.add_argument('--config', default=None,
+                         help='parameter file of the node (default config/drone_altitude.yaml)')
+    options.add_argument('--goal-rate', type=float, default=0.01,
+                         help='ExecutePlan goals per service request, sent besides them '
+                              '(default 0.01)')
+    options.add_argument('--huge-rate', type=float, default=0.02,
+                         help='share of the hostile arrays with 10^6 elements (default 0.02)')
+    options.add_argument('--states', type=int, default=300,
+                         help='hostile ~/state messages at the end (default 300)')
+    return options

@@ -1,11 +1,14 @@
-#!/usr/bin/env python3
 """
 Load the node with concurrent clients while a plan streams and the model is switched.
+
+The client loop, the command stream check and the model switcher of the load
+tests, and their long run (:func:`run`, the ``slow`` test of
+``test/robustness/test_load.py``)::
 
     python tools/load_test.py                             # 8 clients x 1,000 requests
     python tools/load_test.py --clients 4 --requests 200  # smaller
 
-The script starts ``qeelgs_node`` on ``config/drone_altitude.yaml`` (model A;
+The run starts ``qeelgs_node`` on ``config/drone_altitude.yaml`` (model A;
 DDS discovery on loopback, its own ``ROS_DOMAIN_ID``) and then, all at once:
 
 * **clients**: ``--clients`` worker processes (each its own ROS context and
@@ -40,12 +43,12 @@ was lost or mismatched, the stream has a gap or a wrong row, a switch was not
 served as set, or the node crashed or logged a traceback or an internal
 error; else 0.
 
-``--worker`` runs one client process (used by the script itself).
+``python -m support.load --worker`` (from ``test/``) is one client process of
+the run.
 """
 
 import argparse
 from collections import Counter
-import importlib
 import json
 import math
 import os
@@ -55,13 +58,9 @@ import sys
 import threading
 import time
 
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-TOOLS = os.path.join(ROOT, 'tools')
-for _path in (ROOT, os.path.join(ROOT, 'test'), TOOLS):
-    if _path not in sys.path:
-        sys.path.insert(0, _path)
-
-fuzz = importlib.import_module('fuzz_services')
+from support import fuzz
+from support.isolation import ros_env
+from support.paths import ROOT
 
 #: Model B: model A (the drone file) with these parameters changed.
 B_CHANGES = {
@@ -157,7 +156,6 @@ def worker_main(args):
     """One client process: wait for 'go' on stdin, run the loop, print the summary as JSON."""
     import rclpy
     from support.ros_harness import RosClient
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     _, _, model_a, model_b = models()
     oracles = [fuzz.Oracle(model_a), fuzz.Oracle(model_b)]
     rclpy.init(args=[])
@@ -181,29 +179,19 @@ def worker_main(args):
     return 0
 
 
-def worker_env():
-    """Environment of a client process: loopback discovery, this run's domain."""
-    env = dict(os.environ)
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env['ROS_DOMAIN_ID'] = os.environ['ROS_DOMAIN_ID']
-    env.pop('ROS_STATIC_PEERS', None)
-    env['PYTHONUNBUFFERED'] = '1'
-    return env
-
-
 class ProcessClients:
-    """``count`` client processes started with ``--worker``; released together by :meth:`go`."""
+    """``count`` client processes (``python -m support.load --worker``), released by :meth:`go`."""
 
     def __init__(self, count, requests, seed, timeout, max_seconds, depth=None):
-        script = os.path.join(TOOLS, 'load_test.py')
         extra = ['--client-depth', str(depth or 0)]
         self.processes = [
-            subprocess.Popen([sys.executable, script, '--worker', '--index', str(index),
+            subprocess.Popen([sys.executable, '-m', 'support.load', '--worker',
+                              '--index', str(index),
                               '--requests', str(requests), '--seed', str(seed),
                               '--timeout', str(timeout), '--max-seconds', str(max_seconds)]
                              + extra,
                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-                             env=worker_env(), cwd=ROOT)
+                             env=ros_env(), cwd=os.path.join(ROOT, 'test'))
             for index in range(count)]
 
     def ready(self, timeout):
@@ -378,7 +366,7 @@ class Stream:
     """Receive times and rows of ``~/control_command``; feedback of the goal."""
 
     def __init__(self, ros_client, depth=None):
-        from support.ros_harness import Collector
+        from support.ros_harness import Collector, SafeActionClient
         from qeelgs_interfaces.action import ExecutePlan
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from std_msgs.msg import Float64MultiArray
@@ -390,10 +378,9 @@ class Stream:
             Float64MultiArray, '/qeelgs/control_command', self._on_command,
             QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
         if depth is None:
-            self.action = fuzz.safe_action_client(ros_client.node, ExecutePlan,
-                                                  '/qeelgs/execute_plan')
+            self.action = SafeActionClient(ros_client.node, ExecutePlan, '/qeelgs/execute_plan')
         else:
-            self.action = fuzz.safe_action_client(
+            self.action = SafeActionClient(
                 ros_client.node, ExecutePlan, '/qeelgs/execute_plan',
                 feedback_sub_qos_profile=QoSProfile(depth=max(depth, 1000),
                                                     reliability=ReliabilityPolicy.RELIABLE))
@@ -675,11 +662,9 @@ def failed(results, crashed, alarms, code):
 
 
 def run(args):
-    """Start the node, run the load, print the summary; return the exit status."""
-    domain = fuzz.isolate_ros(args.domain_id)
-    import rclpy
+    """Start the node, run the load, print the summary; return the exit status (rclpy is up)."""
+    domain = os.environ['ROS_DOMAIN_ID']
     from support.ros_harness import DRONE, NodeProcess, RosClient
-    rclpy.init(args=[])
     node = NodeProcess(DRONE)
     start = time.monotonic()
     results, code, crashed = None, None, False
@@ -697,38 +682,33 @@ def run(args):
         code = node.stop() if node.alive else node.process.returncode
         alarms = fuzz.log_alarms(node.stderr())
         node.cleanup()
-        rclpy.try_shutdown()
     print(report(args, domain, results, crashed, alarms, code, time.monotonic() - start))
     return 1 if failed(results, crashed, alarms, code) else 0
 
 
-def main(argv=None):
-    """Parse the arguments and run (or run one client with ``--worker``)."""
-    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
-    parser.add_argument('--clients', type=int, default=8, help='client processes (default 8)')
-    parser.add_argument('--requests', type=int, default=1000,
-                        help='requests per client (default 1000)')
-    parser.add_argument('--dt', type=float, default=0.01,
-                        help='sample time of the streamed plan [s] (default 0.01: 100 Hz)')
-    parser.add_argument('--stream-seconds', type=float, default=600.0,
-                        help='horizon of the streamed plan [s]; it is canceled when the load '
-                             'ends (default 600)')
-    parser.add_argument('--switch-period', type=float, default=0.05,
-                        help='pause between two parameter updates [s] (default 0.05)')
-    parser.add_argument('--threads', action='store_true',
-                        help='run the clients as threads of this process, not as processes')
-    fuzz.add_run_options(parser, 900.0, 'clients stop sending')
-    parser.add_argument('--client-depth', type=int, default=DEFAULT_CLIENT_DEPTH,
-                        help="history depth (keep last) of the clients' service QoS and of the "
-                             f'feedback reader (default {DEFAULT_CLIENT_DEPTH}; 0: the ROS '
-                             'defaults, keep last 10)')
-    parser.add_argument('--worker', action='store_true', help=argparse.SUPPRESS)
-    parser.add_argument('--index', type=int, default=0, help=argparse.SUPPRESS)
-    args = parser.parse_args(argv)
-    if args.worker:
-        return worker_main(args)
-    return run(args)
+def parser():
+    """Return the parser of the long run's options (and of one ``--worker`` client)."""
+    options = fuzz.run_parser(__doc__, 900.0, 'clients stop sending')
+    options.add_argument('--clients', type=int, default=8, help='client processes (default 8)')
+    options.add_argument('--requests', type=int, default=1000,
+                         help='requests per client (default 1000)')
+    options.add_argument('--dt', type=float, default=0.01,
+                         help='sample time of the streamed plan [s] (default 0.01: 100 Hz)')
+    options.add_argument('--stream-seconds', type=float, default=600.0,
+                         help='horizon of the streamed plan [s]; it is canceled when the load '
+                              'ends (default 600)')
+    options.add_argument('--switch-period', type=float, default=0.05,
+                         help='pause between two parameter updates [s] (default 0.05)')
+    options.add_argument('--threads', action='store_true',
+                         help='run the clients as threads of this process, not as processes')
+    options.add_argument('--client-depth', type=int, default=DEFAULT_CLIENT_DEPTH,
+                         help="history depth (keep last) of the clients' service QoS and of the "
+                              f'feedback reader (default {DEFAULT_CLIENT_DEPTH}; 0: the ROS '
+                              'defaults, keep last 10)')
+    options.add_argument('--worker', action='store_true', help=argparse.SUPPRESS)
+    options.add_argument('--index', type=int, default=0, help=argparse.SUPPRESS)
+    return options
 
 
 if __name__ == '__main__':
-    sys.exit(main())
+    sys.exit(worker_main(parser().parse_args()))

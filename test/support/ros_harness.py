@@ -1,13 +1,15 @@
 """
 Test helpers: the node in a subprocess, and an rclpy client that spins in a background thread.
 
-:class:`NodeProcess` starts ``qeelgs_node`` on a parameter file with DDS
-discovery on loopback (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) and the
-pytest run's ``ROS_DOMAIN_ID``; its output goes to files so a chatty node
-never blocks on a full pipe.  :class:`RosClient` owns one rclpy node and a
-:class:`SingleThreadedExecutor` spinning in a thread; every call waits on a
-future with a timeout (``call_async`` + an event), never on
-``spin_until_future_complete``.
+:class:`NodeProcess` starts ``qeelgs_node`` on a parameter file in the run's
+isolated ROS environment (:mod:`support.isolation`); its output goes to files
+so a chatty node never blocks on a full pipe.  :class:`RosClient` owns one
+rclpy node and a :class:`SingleThreadedExecutor` spinning in a thread; every
+call waits on a future with a timeout (``call_async`` + an event), never on
+``spin_until_future_complete``, and every action request goes through
+:class:`SafeActionClient`.  The timeouts are generous bounds for a fully
+loaded machine (``QEELGS_TEST_TIMEOUT_SCALE`` scales them); passing tests never
+wait them out.
 
 rclpy must already be initialized (the ``ros`` fixture of ``conftest.py``).
 """
@@ -28,24 +30,20 @@ import rclpy
 from rclpy.action import ActionClient
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
-from support.paths import ROOT
+from support.isolation import ros_env
+from support.paths import CONFIG, ROOT
 
-CONFIG = os.path.join(ROOT, 'config')
 DRONE = os.path.join(CONFIG, 'drone_altitude.yaml')
 PLANAR = os.path.join(CONFIG, 'planar_base.yaml')
 MANIPULATOR = os.path.join(CONFIG, 'manipulator_joint_r.yaml')
-#: Default wait for a service, an answer or a message [s]; generous for slow machines.
-TIMEOUT = 20.0
-
-
-def ros_env(extra=None):
-    """Return the environment of a ROS process started by a test (loopback, own domain)."""
-    env = dict(os.environ)
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    env['ROS_DOMAIN_ID'] = os.environ['ROS_DOMAIN_ID']
-    env['PYTHONUNBUFFERED'] = '1'
-    env.update(extra or {})
-    return env
+_SCALE = float(os.environ.get('QEELGS_TEST_TIMEOUT_SCALE') or 1.0)
+#: Default wait for a service, an answer or a message [s].
+TIMEOUT = 60.0 * _SCALE
+#: Wait for a node started or restarted by a test to answer [s]: a loaded machine can take
+#: tens of seconds to import numpy, scipy and rclpy in a new process.
+STARTUP_TIMEOUT = 180.0 * _SCALE
+#: Wait for a node to exit after SIGINT [s].
+STOP_TIMEOUT = 60.0 * _SCALE
 
 
 def node_command():
@@ -82,10 +80,25 @@ class NodeProcess:
             args += ['-p', f'{name}:={value}']
         args += list(ros_args)
         self.command = node_command() + args
-        self._stdout = open(self.stdout_path, 'wb')
-        self._stderr = open(self.stderr_path, 'wb')
+        self._start()
+
+    def _start(self):
+        self._stdout = open(self.stdout_path, 'ab')
+        self._stderr = open(self.stderr_path, 'ab')
         self.process = subprocess.Popen(self.command, stdout=self._stdout, stderr=self._stderr,
                                         stdin=subprocess.DEVNULL, env=ros_env(), cwd=ROOT)
+
+    def restart(self):
+        """
+        Stop the node (SIGINT) and start it again with the same command; return the exit code.
+
+        The logs of both runs are kept, one after the other.  A client of the
+        old node must call :meth:`RosClient.wait_answering` before using the
+        new one.
+        """
+        code = self.stop()
+        self._start()
+        return code
 
     @property
     def alive(self):
@@ -97,14 +110,14 @@ class NodeProcess:
         with open(self.stderr_path, encoding='utf-8', errors='replace') as stream:
             return stream.read()
 
-    def wait(self, timeout=TIMEOUT):
+    def wait(self, timeout=STOP_TIMEOUT):
         """Wait for the process to exit on its own; return the exit code."""
         try:
             return self.process.wait(timeout)
         finally:
             self._close_files()
 
-    def stop(self, sig=signal.SIGINT, timeout=TIMEOUT):
+    def stop(self, sig=signal.SIGINT, timeout=STOP_TIMEOUT):
         """Send ``sig`` and wait for the exit; return the exit code (killed on a timeout)."""
         if self.alive:
             self.process.send_signal(sig)
@@ -252,21 +265,59 @@ class RosClient:
             raise TimeoutError(f'no response from {name} within {timeout} s')
         return response
 
-    def wait_answering(self, timeout=TIMEOUT):
+    def wait_ready(self, timeout=STARTUP_TIMEOUT):
         """
-        Call ``~/compute_snr`` with short timeouts until an answer comes; return whether it did.
+        Wait until the node's four services and its ExecutePlan server are matched.
 
-        After a restart a request can be sent before the new server is matched and
-        be lost; retrying with a short timeout avoids waiting the full timeout.
+        Returns whether they are; no request is sent (the node's counters stay as they are).
+        """
+        from qeelgs_interfaces.action import ExecutePlan
+        from qeelgs_interfaces.srv import ComputeMinEnergy, ComputeProbability, ComputeSnr
+        from qeelgs_interfaces.srv import PlanTrajectory
+        deadline = time.monotonic() + timeout
+        services = {'compute_min_energy': ComputeMinEnergy, 'compute_snr': ComputeSnr,
+                    'compute_probability': ComputeProbability,
+                    'plan_trajectory': PlanTrajectory}
+        for name, srv_type in services.items():
+            if not self.wait_for_service(srv_type, name, max(deadline - time.monotonic(), 0.0)):
+                return False
+        action = self.action(ExecutePlan, 'execute_plan')
+        return action.wait_for_server(timeout_sec=max(deadline - time.monotonic(), 0.0))
+
+    def forget_servers(self):
+        """
+        Destroy every cached service and action client (the next call makes new ones).
+
+        After the node restarts, a client made before can still count the old
+        server as matched and send its request into the void; a new client
+        matches the new server only.
+        """
+        for client in self._clients.values():
+            self.node.destroy_client(client)
+        for action in self._actions.values():
+            action.destroy()
+        self._clients.clear()
+        self._actions.clear()
+
+    def wait_answering(self, timeout=STARTUP_TIMEOUT):
+        """
+        Wait until a (re)started node answers ``~/compute_snr``; return whether it did.
+
+        The clients of a previous node are forgotten first
+        (:meth:`forget_servers`).  A request sent before the new server has
+        matched the client can be lost, so the calls have short timeouts that
+        grow (0.5 s doubling up to 8 s) until ``timeout`` is spent.
         """
         from qeelgs_interfaces.srv import ComputeSnr
+        self.forget_servers()
         deadline = time.monotonic() + timeout
+        attempt = 0.5
         while time.monotonic() < deadline:
             try:
-                self.call(ComputeSnr, 'compute_snr', timeout=1.0)
+                self.call(ComputeSnr, 'compute_snr', timeout=attempt)
                 return True
             except TimeoutError:
-                continue
+                attempt = min(2.0 * attempt, 8.0)
         return False
 
     # -- parameters --------------------------------------------------------------
@@ -327,43 +378,66 @@ class RosClient:
     # -- actions -----------------------------------------------------------------
 
     def action(self, action_type, name):
-        """Return a (cached) action client; a relative name is under the target node."""
+        """Return a (cached) :class:`SafeActionClient`; a relative name is under the target."""
         name = name if name.startswith('/') else f'{self.target}/{name}'
         key = (action_type, name)
         if key not in self._actions:
-            self._actions[key] = ActionClient(self.node, action_type, name)
+            self._actions[key] = SafeActionClient(self.node, action_type, name)
         return self._actions[key]
 
-    def in_spin_thread(self, function, *args, timeout=TIMEOUT, **kwargs):
-        """
-        Call ``function`` in the executor's thread and return what it returns.
-
-        rclpy's ActionClient stores the future of a goal, cancel or result
-        request only after sending it, without a lock: an answer that comes
-        back at once can be handled by the spinning thread first and is then
-        dropped ("Ignoring unexpected goal response").  Sending from the
-        spinning thread itself closes that window.
-        """
-        return wait_future(self.executor.create_task(function, *args, **kwargs), timeout)
-
     def send_goal(self, action_type, name, goal, feedback=None, timeout=TIMEOUT):
-        """Send a goal and return the accepted goal handle."""
+        """Wait for the action server, send a goal and return the accepted goal handle."""
         client = self.action(action_type, name)
         if not client.wait_for_server(timeout_sec=timeout):
             raise TimeoutError(f'action {name} not available within {timeout} s')
-        future = self.in_spin_thread(client.send_goal_async, goal, feedback_callback=feedback)
-        handle = wait_future(future, timeout)
+        handle = wait_future(client.send_goal_async(goal, feedback_callback=feedback), timeout)
         if not handle.accepted:
             raise AssertionError('goal rejected')
         return handle
 
     def cancel(self, handle, timeout=TIMEOUT):
         """Request the cancel of a goal; return the CancelGoal response."""
-        return wait_future(self.in_spin_thread(handle.cancel_goal_async), timeout)
+        return wait_future(handle.cancel_goal_async(), timeout)
 
     def result(self, handle, timeout=TIMEOUT):
         """Wait for a goal's result; return the GetResult response (status, result)."""
-        return wait_future(self.in_spin_thread(handle.get_result_async), timeout)
+        return wait_future(handle.get_result_async(), timeout)
+
+
+class SafeActionClient(ActionClient):
+    """
+    An ActionClient whose requests cannot lose their response to the spinning thread.
+
+    rclpy (Jazzy) stores the future of a goal, cancel or result request only
+    after sending it, without a lock: an executor spinning in another thread
+    can take the response first, log "Ignoring unexpected goal response" and
+    leave the future pending forever.  Here sending and storing happen under
+    one lock that :meth:`execute` also takes, so a response is handled only
+    after its future exists, whichever thread sends.
+    """
+
+    def __init__(self, *args, **options):
+        super().__init__(*args, **options)
+        self._send_lock = threading.Lock()
+
+    def send_goal_async(self, *args, **options):
+        """Send a goal (see :class:`ActionClient`) with its future stored under the lock."""
+        with self._send_lock:
+            return super().send_goal_async(*args, **options)
+
+    def _cancel_goal_async(self, goal_handle):
+        with self._send_lock:
+            return super()._cancel_goal_async(goal_handle)
+
+    def _get_result_async(self, goal_handle):
+        with self._send_lock:
+            return super()._get_result_async(goal_handle)
+
+    async def execute(self, taken_data):
+        """Handle taken responses once every request being sent has stored its future."""
+        with self._send_lock:
+            pass
+        await super().execute(taken_data)
 
 
 def _named(name, value):
