@@ -28,5 +28,6 @@ def run_slow(test_module, run, doc, argv=None):
         print(doc.strip())
         return 0
     command = [sys.executable, '-m', 'pytest', os.path.join('test', test_module), '-m', 'slow',
-               '-s', '-q', '-p', 'no:cacheprovider', f'--{run}-args={shlex.join(argv)}']
+               '-s', '-q', '-p', 'no:cacheprovider', '-W', 'ignore::DeprecationWarning',
+               f'--{run}-args={shlex.join(argv)}']
     return subprocess.call(command, cwd=ROOT)
