@@ -98,6 +98,16 @@ def worst(*errors):
     return max(math.inf if e != e else e for e in errors)
 
 
+def check_plans(case, solver, p0):
+    """Add the zoh and discrete plans for p1 = 0.9 from ``p0`` to ``case`` (energy and shift)."""
+    for mode in ('zoh', 'discrete'):
+        plan = solver.plan(p1=0.9, p0=p0, mode=mode)
+        plan_error = worst(ref.rel(plan.energy, plan.e_min),
+                           ref.rel(plan.shift, plan.target_shift))
+        case.nonfinite += nonfinite_numbers(plan)
+        case.wrong = case.wrong or not plan_error <= ref.TOLERANCE['plan']
+
+
 def gram_case(plant, V, W, tolerance, p0=0.2, sample_time=None, refusal_ok=False):
     """Engine Gramians, forms and e_min against reference V and W."""
     try:
@@ -239,12 +249,7 @@ def rank_cases(quick):
             effort = solver.cache.effort
             case.error = worst(case.error, ref.rel_fro(effort.gram_weight, ref.to_float(exact)))
             case.wrong = case.wrong or effort.rank != rank or not case.error <= case.tolerance
-            for mode in ('zoh', 'discrete'):
-                plan = solver.plan(p1=0.9, p0=0.3, mode=mode)
-                plan_error = worst(ref.rel(plan.energy, plan.e_min),
-                                   ref.rel(plan.shift, plan.target_shift))
-                case.nonfinite += nonfinite_numbers(plan)
-                case.wrong = case.wrong or not plan_error <= ref.TOLERANCE['plan']
+            check_plans(case, solver, p0=0.3)
             yield f'rank {rank}', case
 
 
@@ -494,12 +499,7 @@ def tiny_dt_cases(quick):
                   ref.rel(result.e_min_zoh, ref.mp_energy(gap, w_zoh / (sigma2 * 4 / 3)))]
         case = Case(worst(*errors), ref.TOLERANCE['tiny_dt'], nonfinite=energy_nonfinite(result))
         if steps <= 10 ** 6 or not quick:
-            for mode in ('zoh', 'discrete'):
-                plan = solver.plan(p1=0.9, p0=0.7, mode=mode)
-                plan_error = worst(ref.rel(plan.energy, plan.e_min),
-                                   ref.rel(plan.shift, plan.target_shift))
-                case.nonfinite += nonfinite_numbers(plan)
-                case.wrong = case.wrong or not plan_error <= ref.TOLERANCE['plan']
+            check_plans(case, solver, p0=0.7)
         yield f'N={steps:.0e}', case
 
 

@@ -203,12 +203,13 @@ class UpdateGenerator:
             update.atomic = False
         return update
 
-    def valid(self, state):
-        rng = self.rng
+    def _context(self, state):
+        """Return the generator, the model values, (n, m), the horizon and the sample time."""
         values = state.model
-        n, m = dims(values)
-        T = values['horizon']
-        dt = values['sample_time']
+        return self.rng, values, dims(values), values['horizon'], values['sample_time']
+
+    def valid(self, state):
+        rng, values, (n, m), T, dt = self._context(state)
         kind = rng.choice(('Sigma', 'A', 'B', 'w', 'threshold', 'x0', 'P0', 'R', 'horizon',
                            'sample_time', 'dimensions', 'node', 'event', 'int-array'))
         if kind == 'Sigma':
@@ -292,11 +293,7 @@ class UpdateGenerator:
     def faults(self, state):
         """Return every fault of the current state: {label: changes}."""
         from rclpy.parameter import Parameter
-        rng = self.rng
-        values = state.model
-        n, m = dims(values)
-        T = values['horizon']
-        dt = values['sample_time']
+        rng, values, (n, m), T, dt = self._context(state)
         nan = rng.choice((math.nan, math.inf, -math.inf))
         bad_sigma = np.eye(n)
         bad_sigma[-1, -1] = -0.5
@@ -778,11 +775,7 @@ def summary(args, domain, tally, prober_counts, prober_failures, prober_lost, al
 
 def parser():
     """Return the parser of the long run's options."""
-    options = fuzz.run_parser(__doc__, 1800.0, 'start no sequence')
-    options.add_argument('--sequences', type=int, default=300,
-                         help='number of sequences (default 300)')
-    options.add_argument('--length', type=int, default=8,
-                         help='updates per sequence after its reset (default 8)')
-    options.add_argument('--only', type=int, default=None,
-                         help='run only this sequence (its updates depend on seed and index)')
-    return options
+    return fuzz.run_parser(__doc__, 1800.0, 'start no sequence', (
+        ('--sequences', int, 300, 'number of sequences'),
+        ('--length', int, 8, 'updates per sequence after its reset'),
+        ('--only', int, None, 'run only this sequence (its updates depend on seed and index)')))

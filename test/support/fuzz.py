@@ -84,19 +84,28 @@ ODD_LENGTHS = (1, 3, 4, 17)
 HUGE_LENGTH = 10 ** 6
 
 
-def run_parser(description, max_seconds, stop):
+def run_parser(description, max_seconds, stop, options=()):
     """
-    Return a parser of a long run with the options every run shares: seed, timeout, time bound.
+    Return a parser of a long run's options: seed, timeout, time bound and ``options``.
 
     ``description`` is the run's module docstring (its first line is used);
-    ``stop`` says what the time bound stops (e.g. 'stop sending').
+    ``stop`` says what the time bound stops (e.g. 'stop sending').  Each
+    option is ``(flag, type, default, help)``: type None makes a switch, help
+    None a hidden option; a shown default is appended to the help.
     """
     parser = argparse.ArgumentParser(description=description.strip().split('\n\n')[0])
-    parser.add_argument('--seed', type=int, default=1)
-    parser.add_argument('--timeout', type=float, default=30.0,
-                        help='seconds after which an unanswered request is lost (default 30)')
-    parser.add_argument('--max-seconds', type=float, default=max_seconds,
-                        help=f'{stop} after this many seconds (default {max_seconds:g})')
+    for flag, kind, default, text in (
+            ('--seed', int, 1, 'seed of the random requests'),
+            ('--timeout', float, 30.0, 'seconds after which an unanswered request is lost'),
+            ('--max-seconds', float, max_seconds, f'{stop} after this many seconds'),
+            *options):
+        shown = argparse.SUPPRESS if text is None else text
+        if kind is None:
+            parser.add_argument(flag, action='store_true', help=shown)
+            continue
+        if text is not None and default is not None:
+            shown = f'{text} (default {default:g})'.replace('%', '%%')
+        parser.add_argument(flag, type=kind, default=default, help=shown)
     return parser
 
 
@@ -826,16 +835,9 @@ def summary(args, domain, tally, goals, probes, crashes, alarms, states, alive, 
 
 def parser():
     """Return the parser of the long run's options."""
-    options = run_parser(__doc__, 1800.0, 'stop sending')
-    options.add_argument('--requests', type=int, default=10_000,
-                         help='number of service requests (default 10000)')
-    options.add_argument('--config', default=None,
-                         help='parameter file of the node (default config/drone_altitude.yaml)')
-    options.add_argument('--goal-rate', type=float, default=0.01,
-                         help='ExecutePlan goals per service request, sent besides them '
-                              '(default 0.01)')
-    options.add_argument('--huge-rate', type=float, default=0.02,
-                         help='share of the hostile arrays with 10^6 elements (default 0.02)')
-    options.add_argument('--states', type=int, default=300,
-                         help='hostile ~/state messages at the end (default 300)')
-    return options
+    return run_parser(__doc__, 1800.0, 'stop sending', (
+        ('--requests', int, 10_000, 'number of service requests'),
+        ('--config', str, None, 'parameter file of the node (default config/drone_altitude.yaml)'),
+        ('--goal-rate', float, 0.01, 'ExecutePlan goals per service request, sent besides them'),
+        ('--huge-rate', float, 0.02, 'share of the hostile arrays with 10^6 elements'),
+        ('--states', int, 300, 'hostile ~/state messages at the end')))

@@ -47,7 +47,6 @@ error; else 0.
 the run.
 """
 
-import argparse
 from collections import Counter
 import json
 import math
@@ -688,26 +687,18 @@ def run(args):
 
 def parser():
     """Return the parser of the long run's options (and of one ``--worker`` client)."""
-    options = fuzz.run_parser(__doc__, 900.0, 'clients stop sending')
-    options.add_argument('--clients', type=int, default=8, help='client processes (default 8)')
-    options.add_argument('--requests', type=int, default=1000,
-                         help='requests per client (default 1000)')
-    options.add_argument('--dt', type=float, default=0.01,
-                         help='sample time of the streamed plan [s] (default 0.01: 100 Hz)')
-    options.add_argument('--stream-seconds', type=float, default=600.0,
-                         help='horizon of the streamed plan [s]; it is canceled when the load '
-                              'ends (default 600)')
-    options.add_argument('--switch-period', type=float, default=0.05,
-                         help='pause between two parameter updates [s] (default 0.05)')
-    options.add_argument('--threads', action='store_true',
-                         help='run the clients as threads of this process, not as processes')
-    options.add_argument('--client-depth', type=int, default=DEFAULT_CLIENT_DEPTH,
-                         help="history depth (keep last) of the clients' service QoS and of the "
-                              f'feedback reader (default {DEFAULT_CLIENT_DEPTH}; 0: the ROS '
-                              'defaults, keep last 10)')
-    options.add_argument('--worker', action='store_true', help=argparse.SUPPRESS)
-    options.add_argument('--index', type=int, default=0, help=argparse.SUPPRESS)
-    return options
+    return fuzz.run_parser(__doc__, 900.0, 'clients stop sending', (
+        ('--clients', int, 8, 'client processes'),
+        ('--requests', int, 1000, 'requests per client'),
+        ('--dt', float, 0.01, 'sample time of the streamed plan [s]'),
+        ('--stream-seconds', float, 600.0,
+         'horizon of the streamed plan [s]; it is canceled when the load ends'),
+        ('--switch-period', float, 0.05, 'pause between two parameter updates [s]'),
+        ('--threads', None, None, 'run the clients as threads of this process, not processes'),
+        ('--client-depth', int, DEFAULT_CLIENT_DEPTH, "history depth (keep last) of the clients' "
+         'service QoS and of the feedback reader (0: the ROS defaults, keep last 10)'),
+        ('--worker', None, None, None),
+        ('--index', int, 0, None)))
 
 
 if __name__ == '__main__':
