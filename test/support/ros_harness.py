@@ -198,6 +198,15 @@ class Collector:
         """Wait for at least ``count`` messages; return whether they came."""
         return self.wait_for(lambda messages: len(messages) >= count, timeout)
 
+    def wait_matched(self, count=1, timeout=TIMEOUT):
+        """Wait until the subscription is matched to ``count`` publishers; return whether it is."""
+        deadline = time.monotonic() + timeout
+        while self.subscription.get_publisher_count() < count:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.01)
+        return True
+
     def snapshot(self):
         """Return a copy of the messages received so far."""
         with self._condition:
