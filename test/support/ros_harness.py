@@ -11,6 +11,10 @@ call waits on a future with a timeout (``call_async`` + an event), never on
 loaded machine (``QEELGS_TEST_TIMEOUT_SCALE`` scales them); passing tests never
 wait them out.
 
+A node restarted by a test (:meth:`NodeProcess.restart`) takes as long to come
+up as a new one; :meth:`RosClient.wait_answering` forgets the clients matched to
+the old node and retries with growing timeouts until the new one answers.
+
 rclpy must already be initialized (the ``ros`` fixture of ``conftest.py``).
 """
 
