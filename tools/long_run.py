@@ -14,6 +14,8 @@ import subprocess
 import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+#: pytest's exit status when it selected no test.
+NO_TESTS_RAN = 5
 
 
 def run_slow(test_module, run, doc, argv=None):
@@ -30,4 +32,7 @@ def run_slow(test_module, run, doc, argv=None):
     command = [sys.executable, '-m', 'pytest', os.path.join('test', test_module), '-m', 'slow',
                '-s', '-q', '-p', 'no:cacheprovider', '-W', 'ignore::DeprecationWarning',
                f'--{run}-args={shlex.join(argv)}']
-    return subprocess.call(command, cwd=ROOT)
+    status = subprocess.call(command, cwd=ROOT)
+    if status == NO_TESTS_RAN:
+        print(f'no slow test in test/{test_module}', file=sys.stderr)
+    return status
