@@ -24,7 +24,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'qeelgs_node = qeelgs_ros.node.qeelgs_node:main',
+            'qeelgs_node = qeelgs_ros.node.main:main',
             'qeelgs = qeelgs_ros.cli.main:main',
         ],
     },

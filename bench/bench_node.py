@@ -114,7 +114,7 @@ def serve_bare():
     from rclpy.callback_groups import ReentrantCallbackGroup
     from rclpy.executors import SingleThreadedExecutor
 
-    from qeelgs_ros.node.qeelgs_node import Spinner
+    from qeelgs_ros.node.spinning import Spinner
 
     def trivial(request, response):
         response.success = True
@@ -149,7 +149,7 @@ class _Client:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
 
-        from qeelgs_ros.node.qeelgs_node import Spinner
+        from qeelgs_ros.node.spinning import Spinner
         self.node = rclpy.create_node(name, context=context, start_parameter_services=False,
                                       enable_rosout=False)
         self.executor = SingleThreadedExecutor(context=context)

@@ -58,7 +58,7 @@ class Client:
     def __init__(self, rclpy):
         from rclpy.executors import SingleThreadedExecutor
 
-        from qeelgs_ros.node import Spinner
+        from qeelgs_ros.node.spinning import Spinner
         self.node = rclpy.create_node('qeelgs_demo')
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)

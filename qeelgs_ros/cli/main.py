@@ -6,33 +6,22 @@ Exit codes: 0 success (an infeasible request is an answer: ``feasible: false``),
 """
 
 import argparse
-import importlib
 import sys
 
-from . import offline
+from . import offline, query, validate
 from ..engine import ModelError
 from ..engine.threads import use_single_blas_thread
 
-#: Subcommand modules beyond the offline ones, imported when present.
-_PLUGINS = ('qeelgs_ros.cli.query', 'qeelgs_ros.cli.validate')
-
 
 def build_parser():
-    """Build the argument parser with every available subcommand."""
+    """Build the argument parser with every subcommand."""
     parser = argparse.ArgumentParser(
         prog='qeelgs',
         description='Exact control energy to move the probability of a terminal halfspace event '
                     '{w^T x(T) >= a} from p0 to p1 for a linear-Gaussian plant.')
     parent = argparse.ArgumentParser(add_help=False)
     subparsers = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
-    offline.register(subparsers, parent)
-    for name in _PLUGINS:
-        try:
-            module = importlib.import_module(name)
-        except ModuleNotFoundError as error:
-            if error.name != name:
-                raise
-            continue
+    for module in (offline, query, validate):
         module.register(subparsers, parent)
     return parser
 

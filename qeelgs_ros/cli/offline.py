@@ -1,30 +1,31 @@
 """
 Offline subcommands: ``energy``, ``snr``, ``probability``, ``plan`` on a parameter file.
 
-Each loads the model with :func:`qeelgs_ros.params.config.load_model` and calls
-one :class:`qeelgs_ros.engine.Solver` method: the node answers with the same calls.
+Each reads the parameter file with :mod:`qeelgs_ros.params` (the reader the node's
+values agree with) and calls one :class:`qeelgs_ros.engine.Solver` method: the node
+answers with the same calls and the same ``max_plan_steps`` limit.
 """
 
 from . import options
 from .output import emit, write_csv
+from .records import tidy_record
 from ..engine import Solver
-from ..params.config import load_model
+from ..params.model_parameters import check_plan_steps, model_from_parameters, plan_step_limit
+from ..params.parameter_file import load_parameter_file
 
-_SAMPLED_KEYS = ('sample_time', 'steps', 'e_min_zoh', 'e_min_discrete', 'r2_zoh', 'r2_discrete')
+
+def _load(args):
+    """Return the file's flat parameters and its :class:`Solver`."""
+    params = load_parameter_file(args.params, args.node_name)
+    return params, Solver(model_from_parameters(params))
 
 
 def _solver(args):
-    return Solver(load_model(args.params, args.node_name))
+    return _load(args)[1]
 
 
 def _record(result):
-    record = result.to_dict()
-    for key in _SAMPLED_KEYS:
-        if key in record and record[key] is None:
-            del record[key]
-    if not record.get('reason'):
-        record.pop('reason', None)
-    return record
+    return tidy_record(result.to_dict())
 
 
 def energy(args):
@@ -51,8 +52,10 @@ def probability(args):
 
 def plan(args):
     """``qeelgs plan``: the optimal ZOH sequence (``--json`` with ``u``, or ``--csv FILE``)."""
-    result = _solver(args).plan(p1=args.p1, q1=args.q1, p0=args.p0, q0=args.q0, w=args.w,
-                                horizon=args.horizon, sample_time=args.sample_time, mode=args.mode)
+    params, solver = _load(args)
+    check_plan_steps(solver.model, args.horizon, args.sample_time, plan_step_limit(params))
+    result = solver.plan(p1=args.p1, q1=args.q1, p0=args.p0, q0=args.q0, w=args.w,
+                         horizon=args.horizon, sample_time=args.sample_time, mode=args.mode)
     record = _record(result)
     if args.csv:
         write_csv(args.csv, result.sample_time, result.u)

@@ -1,5 +1,7 @@
 """``python -m qeelgs_ros.node``: run the node."""
 
-from .qeelgs_node import main
+import sys
 
-main()
+from .main import main
+
+sys.exit(main())

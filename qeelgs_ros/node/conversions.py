@@ -23,6 +23,7 @@ import math
 
 import numpy as np
 
+from ..cli.records import SAMPLED_KEYS, tidy_record  # noqa: F401 - SAMPLED_KEYS re-exported
 from ..engine import ModelError
 from ..engine.results import EnergyResult, PlanResult, ProbabilityResult, SnrResult
 
@@ -33,8 +34,6 @@ RESULT_TYPES = {
     'probability': ProbabilityResult,
     'plan': PlanResult,
 }
-#: Record keys the offline command leaves out when their value is None (no sample time).
-SAMPLED_KEYS = ('sample_time', 'steps', 'e_min_zoh', 'e_min_discrete', 'r2_zoh', 'r2_discrete')
 #: Plan modes with their engine names; an empty ``mode`` means 'zoh'.
 DEFAULT_MODE = 'zoh'
 #: Message text of a successful answer.
@@ -312,9 +311,4 @@ def record_from_response(kind, response, energy=None):
         record['u'] = [[_plain(float(x)) for x in row] for row in rows]
         record['steps'] = int(source.steps)
         record['input_dim'] = int(source.input_dim)
-    for key in SAMPLED_KEYS:
-        if key in record and record[key] is None:
-            del record[key]
-    if not record.get('reason'):
-        record.pop('reason', None)
-    return record
+    return tidy_record(record)

@@ -1,0 +1,241 @@
+"""
+The node's ROS parameters: declared from :mod:`qeelgs_ros.params.table`, updated atomically.
+
+Three callbacks per update: the pre-set one stores integers given for
+doubles as doubles, the on-set one validates the whole candidate set and
+builds its warmed solver (the only place that decides), the post-set one
+swaps that solver in.
+"""
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
+from rclpy.exceptions import ParameterException
+from rclpy.parameter import Parameter
+
+from ..engine import ModelError, solver_for
+from ..params.model_parameters import model_from_parameters
+from ..params.table import MODEL_PARAMETERS, NODE_PARAMETERS
+
+__all__ = ['INITIAL_STATE_PARAMETERS', 'ParameterCallbacks', 'descriptor', 'model_value',
+           'normalized']
+
+#: The model parameters that belong to the initial state (see the ``~/state`` callback).
+INITIAL_STATE_PARAMETERS = ('initial_state.x0', 'initial_state.P0')
+#: Node-level parameters and the attribute of the node that mirrors each.
+NODE_ATTRIBUTES = {
+    'max_plan_steps': 'max_plan_steps',
+    'frame_id': 'frame_id',
+    'execute_publish_trajectory': 'publish_on_execute',
+    'validate_paths': 'validate_paths',
+    'validate_seed': 'validate_seed',
+}
+
+_MODEL_SPECS = {spec.name: spec for spec in MODEL_PARAMETERS}
+_WANTED = {'int': 'an integer', 'double': 'a number', 'double_array': 'a list of numbers'}
+_CONSTRAINTS = {
+    'int': 'integer; 0 infers n from system.A',
+    'double': 'integer or double',
+    'double_array': 'list of integers or of doubles, flat row-major; [] means not given',
+}
+_TYPE_WORDS = {
+    Parameter.Type.NOT_SET: 'no value',
+    Parameter.Type.BOOL: 'a boolean',
+    Parameter.Type.INTEGER: 'an integer',
+    Parameter.Type.DOUBLE: 'a double',
+    Parameter.Type.STRING: 'a string',
+    Parameter.Type.BYTE_ARRAY: 'a byte array',
+    Parameter.Type.BOOL_ARRAY: 'a list of booleans',
+    Parameter.Type.INTEGER_ARRAY: 'a list of integers',
+    Parameter.Type.DOUBLE_ARRAY: 'a list of doubles',
+    Parameter.Type.STRING_ARRAY: 'a list of strings',
+}
+
+
+def _short(value, limit=60):
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + '...'
+
+
+def model_value(spec, parameter):
+    """
+    Return the plain value of a model parameter, or raise :class:`ModelError`.
+
+    Integers are accepted where doubles are expected (``A: [0, 1, 0, 0]``);
+    anything else of the wrong type (strings, booleans, ...) is refused with the
+    parameter's name and the type that was given.
+    """
+    kind, type_, value = spec.kind, parameter.type_, parameter.value
+    if kind == 'int' and type_ == Parameter.Type.INTEGER:
+        return int(value)
+    if kind == 'double' and type_ in (Parameter.Type.INTEGER, Parameter.Type.DOUBLE):
+        return float(value)
+    if kind == 'double_array':
+        if type_ in (Parameter.Type.INTEGER_ARRAY, Parameter.Type.DOUBLE_ARRAY):
+            return np.asarray(value, dtype=float).tolist()
+        if type_ == Parameter.Type.BYTE_ARRAY and len(value) == 0:
+            return []
+    if type_ == Parameter.Type.NOT_SET:
+        if spec.required:
+            raise ModelError(spec.name, 'cannot be unset (it is required)')
+        raise ModelError(spec.name,
+                         f'cannot be unset; give {_short(spec.default)} for the default')
+    raise ModelError(spec.name, f'expected {_WANTED[spec.kind]}, got {_TYPE_WORDS[type_]} '
+                                f'{_short(value)}')
+
+
+def normalized(spec, parameter):
+    """Return the parameter with integers turned into doubles where doubles are expected."""
+    type_ = parameter.type_
+    if spec.kind == 'double' and type_ == Parameter.Type.INTEGER:
+        return Parameter(parameter.name, Parameter.Type.DOUBLE, float(parameter.value))
+    if spec.kind == 'double_array' and (
+            type_ == Parameter.Type.INTEGER_ARRAY or type_ == Parameter.Type.NOT_SET
+            or (type_ == Parameter.Type.BYTE_ARRAY and len(parameter.value) == 0)):
+        values = [] if parameter.value is None else np.asarray(parameter.value, float).tolist()
+        return Parameter(parameter.name, Parameter.Type.DOUBLE_ARRAY, values)
+    return parameter
+
+
+def descriptor(spec):
+    """Return the ParameterDescriptor of a table entry (ranges, read-only, dynamic typing)."""
+    text = spec.description + (' Required.' if spec.required else '')
+    result = ParameterDescriptor(description=text, read_only=spec.read_only)
+    if not spec.node_only:
+        # Model parameters take integers where doubles are expected (pre-set callback).
+        result.additional_constraints = _CONSTRAINTS[spec.kind]
+        result.dynamic_typing = True
+    if spec.minimum is not None and spec.kind == 'int':
+        result.integer_range = [IntegerRange(from_value=int(spec.minimum),
+                                             to_value=int(spec.maximum), step=1)]
+    elif spec.minimum is not None and spec.kind == 'double':
+        result.floating_point_range = [FloatingPointRange(from_value=float(spec.minimum),
+                                                          to_value=float(spec.maximum))]
+    return result
+
+
+def _declare_error(name, error):
+    """Return the reason of an rclpy declaration error, without rclpy's wrapping."""
+    text = str(error.args[0]) if error.args else str(error)
+    text = text.split('Reason: ', 1)[-1]
+    if text.endswith(f': {name}'):
+        text = text[:-len(name) - 2]
+    return text
+
+
+def with_estimate(model, estimate):
+    """``model`` with the state estimate's x0 (and P0), or None when the sizes differ."""
+    if estimate is None or len(estimate['x0']) != model.state_dim:
+        return None
+    return model.replace(**estimate)
+
+
+@dataclass
+class _Staged:
+    """A validated parameter update waiting for the post-set callback."""
+
+    parameters: list
+    solver: Any
+    touches_state: bool
+    generation: int
+
+
+class ParameterCallbacks:
+    """The parameter side of :class:`~qeelgs_ros.node.qeelgs_node.QeelgsNode` (a mixin)."""
+
+    def declare_from_table(self):
+        """Declare every parameter, turn integers into doubles, return the warmed solver."""
+        for spec in NODE_PARAMETERS + MODEL_PARAMETERS:
+            try:
+                self.declare_parameter(spec.name, spec.default, descriptor(spec))
+            except ParameterException as error:
+                raise ModelError(spec.name, _declare_error(spec.name, error)) from None
+        for spec in NODE_PARAMETERS:
+            setattr(self, NODE_ATTRIBUTES.get(spec.name, spec.name),
+                    self.get_parameter(spec.name).value)
+        # Registered callbacks do not exist yet: this only rewrites the stored types.
+        self.set_parameters([normalized(spec, self.get_parameter(spec.name))
+                             for spec in MODEL_PARAMETERS])
+        # A required scalar the file does not give has no value: "is required".
+        values = {spec.name: None if self.get_parameter(spec.name).type_ == Parameter.Type.NOT_SET
+                  and spec.required else model_value(spec, self.get_parameter(spec.name))
+                  for spec in MODEL_PARAMETERS}
+        solver = solver_for(model_from_parameters(values))
+        self.add_pre_set_parameters_callback(self.pre_set_parameters_callback)
+        self.add_on_set_parameters_callback(self.on_set_parameters_callback)
+        self.add_post_set_parameters_callback(self.post_set_parameters_callback)
+        return solver
+
+    def pre_set_parameters_callback(self, parameters):
+        """Pre-set callback: store integers given for double parameters as doubles."""
+        return [normalized(_MODEL_SPECS[p.name], p) if p.name in _MODEL_SPECS else p
+                for p in parameters]
+
+    def on_set_parameters_callback(self, parameters):
+        """
+        On-set callback: validate the whole candidate set, build and warm its solver.
+
+        The candidate is the current parameters overlaid with ``parameters``;
+        the new solver (Gramians computed) is staged for the post-set callback.
+        """
+        self._staged = None
+        try:
+            return self._stage(parameters)
+        except ModelError as error:
+            self._stats.note(error=f'parameters: {error}')
+            return SetParametersResult(successful=False, reason=str(error))
+        except (ArithmeticError, np.linalg.LinAlgError, MemoryError) as error:
+            message = f'internal error: {type(error).__name__}: {error}'
+            self.get_logger().error(f'parameter update: {message}')
+            self._stats.note(error=f'parameters: {message}')
+            return SetParametersResult(successful=False, reason=message)
+
+    def _stage(self, parameters):
+        changes = {parameter.name: model_value(_MODEL_SPECS[parameter.name], parameter)
+                   for parameter in parameters if parameter.name in _MODEL_SPECS}
+        if not changes:
+            return SetParametersResult(successful=True)
+        values = {spec.name: model_value(spec, self.get_parameter(spec.name))
+                  for spec in MODEL_PARAMETERS}
+        values.update(changes)
+        model = model_from_parameters(values)
+        touches_state = any(name in changes for name in INITIAL_STATE_PARAMETERS)
+        with self._lock:
+            previous, estimate = self._solver, self._state_estimate
+            generation = self._state_generation
+        if not touches_state:
+            model = with_estimate(model, estimate) or model
+        self._staged = _Staged(parameters, solver_for(model, previous=previous), touches_state,
+                               generation)
+        return SetParametersResult(successful=True)
+
+    def post_set_parameters_callback(self, parameters):
+        """Post-set callback: swap in the staged solver and update the node-level values."""
+        for parameter in parameters:
+            if parameter.name in NODE_ATTRIBUTES:
+                setattr(self, NODE_ATTRIBUTES[parameter.name], parameter.value)
+        staged, self._staged = self._staged, None
+        if staged is None or staged.parameters is not parameters:
+            return
+        with self._lock:
+            solver = staged.solver
+            estimate = self._state_estimate
+            if staged.touches_state:
+                self._state_estimate = None
+            elif estimate is not None:
+                updated = with_estimate(solver.model, estimate)
+                if updated is None:
+                    self._state_estimate = None
+                    self.get_logger().warning(
+                        'the state estimate from ~/state no longer fits the model '
+                        '(state dimension changed); using initial_state.* again')
+                elif self._state_generation != staged.generation:
+                    solver = solver.with_model(updated)
+            self._solver = solver
+        model = solver.model
+        self.get_logger().info(
+            f'parameters applied: n = {model.state_dim}, m = {model.input_dim}, '
+            f'T = {model.horizon!r}, dt = {model.sample_time!r}')
