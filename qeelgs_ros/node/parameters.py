@@ -156,13 +156,14 @@ class ParameterCallbacks:
         for spec in NODE_PARAMETERS:
             setattr(self, NODE_ATTRIBUTES.get(spec.name, spec.name),
                     self.get_parameter(spec.name).value)
-        # Registered callbacks do not exist yet: this only rewrites the stored types.
-        self.set_parameters([normalized(spec, self.get_parameter(spec.name))
-                             for spec in MODEL_PARAMETERS])
-        # A required scalar the file does not give has no value: "is required".
-        values = {spec.name: None if self.get_parameter(spec.name).type_ == Parameter.Type.NOT_SET
-                  and spec.required else model_value(spec, self.get_parameter(spec.name))
-                  for spec in MODEL_PARAMETERS}
+        # Registered callbacks do not exist yet: this only rewrites the stored types.  A
+        # required scalar the file does not give stays without a value (setting NOT_SET
+        # would undeclare it) and is refused below as "is required".
+        stored = [normalized(spec, self.get_parameter(spec.name)) for spec in MODEL_PARAMETERS]
+        self.set_parameters([p for p in stored if p.type_ != Parameter.Type.NOT_SET])
+        values = {spec.name: None if parameter.type_ == Parameter.Type.NOT_SET and spec.required
+                  else model_value(spec, parameter)
+                  for spec, parameter in zip(MODEL_PARAMETERS, stored)}
         solver = solver_for(model_from_parameters(values))
         self.add_pre_set_parameters_callback(self.pre_set_parameters_callback)
         self.add_on_set_parameters_callback(self.on_set_parameters_callback)
