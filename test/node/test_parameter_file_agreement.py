@@ -15,7 +15,7 @@ import sys
 
 import numpy as np
 import pytest
-
+from qeelgs_interfaces.srv import PlanTrajectory
 from qeelgs_ros.params.model_parameters import model_from_parameters
 from qeelgs_ros.params.parameter_file import load_parameter_file
 from qeelgs_ros.params.table import PARAMETERS
@@ -24,21 +24,13 @@ from support.ros_harness import node_command, NodeProcess, ros_env, RosClient
 
 pytestmark = pytest.mark.ros
 
-ODD_NUMBERS = """
-/**:
-  ros__parameters:
-    system:
-      state_dim: 2
-      A: [0, 1., 0, -0]
-      B: [0, 1e0]
-      Sigma: [.25, 0, 0, 2.5e-1]
-    event: {w: [1, -0], threshold: -0}
-    initial_state: {x0: [.5, -0.]}
-    horizon: 1
-    sample_time: 1e-3
-    max_plan_steps: 5000
-"""
+#: Numbers as YAML 1.2 reads them, in lists mixing integers and doubles.
+ODD_NUMBERS_FILE = os.path.join(os.path.join(ROOT, 'test', 'params'), 'odd_numbers.yaml')
+with open(ODD_NUMBERS_FILE, encoding='utf-8') as _stream:
+    ODD_NUMBERS = _stream.read()
 
+#: The words of qeelgs plan for the same request (test/params/test_model_parameters.py).
+TOO_MANY = 'sample_time: the plan would have 10000 steps, more than max_plan_steps = 5000'
 CONFIGS = sorted(glob.glob(os.path.join(ROOT, 'config', '*.yaml')))
 
 
@@ -54,16 +46,9 @@ def _expected(spec, flat):
     return value
 
 
-@pytest.fixture(scope='module')
-def odd_file(tmp_path_factory):
-    path = tmp_path_factory.mktemp('odd') / 'odd_numbers.yaml'
-    path.write_text(ODD_NUMBERS)
-    return str(path)
-
-
 @pytest.mark.parametrize('name', [os.path.basename(path) for path in CONFIGS] + ['odd'])
-def test_the_node_reads_what_the_command_line_reads(ros, odd_file, name):
-    path = odd_file if name == 'odd' else os.path.join(ROOT, 'config', name)
+def test_the_node_reads_what_the_command_line_reads(ros, name):
+    path = ODD_NUMBERS_FILE if name == 'odd' else os.path.join(ROOT, 'config', name)
     flat = load_parameter_file(path)
     process = NodeProcess(path)
     try:
@@ -71,6 +56,11 @@ def test_the_node_reads_what_the_command_line_reads(ros, odd_file, name):
             assert client.wait_answering(), process.stderr()
             names = [spec.name for spec in PARAMETERS]
             held = client.get_parameters(names)
+            if name == 'odd':
+                # The file's max_plan_steps = 5000 limits the node as it limits qeelgs plan.
+                plan = client.call(PlanTrajectory, 'plan_trajectory',
+                                   PlanTrajectory.Request(p1=0.9, sample_time=1e-4))
+                assert not plan.success and plan.message == TOO_MANY
     finally:
         code = process.stop()
         stderr = process.stderr()

@@ -1,5 +1,7 @@
 """The parameter-file reader: YAML 1.2 numbers as rcl reads them, and the rcl-compatible copy."""
 
+import os
+
 import pytest
 from qeelgs_ros.cli.main import main
 from qeelgs_ros.engine import ModelError
@@ -7,19 +9,10 @@ from qeelgs_ros.params.parameter_file import (has_mixed_lists, load_model, load_
                                               rcl_compatible_copy, RclLoader, uniform_lists)
 import yaml
 
-ODD_NUMBERS = """
-/**:
-  ros__parameters:
-    system:
-      state_dim: 2
-      A: [0, 1., 0, -0]
-      B: [0, 1e0]
-      Sigma: [.25, 0, 0, 2.5e-1]
-    event: {w: [1, -0], threshold: -0}
-    initial_state: {x0: [.5, -0.]}
-    horizon: 1
-    sample_time: 1e-3
-"""
+#: Numbers as YAML 1.2 reads them, in lists mixing integers and doubles.
+ODD_NUMBERS_FILE = os.path.join(os.path.dirname(__file__), 'odd_numbers.yaml')
+with open(ODD_NUMBERS_FILE, encoding='utf-8') as _stream:
+    ODD_NUMBERS = _stream.read()
 
 
 @pytest.mark.parametrize('text, value', [
@@ -31,22 +24,19 @@ def test_numbers_follow_yaml_1_2(text, value):
     assert parsed == value and type(parsed) is type(value)
 
 
-def test_the_odd_number_file_is_read_as_written(tmp_path):
-    path = tmp_path / 'odd.yaml'
-    path.write_text(ODD_NUMBERS)
-    flat = load_parameter_file(str(path))
+def test_the_odd_number_file_is_read_as_written():
+    path = ODD_NUMBERS_FILE
+    flat = load_parameter_file(path)
     assert flat['sample_time'] == 1e-3 and isinstance(flat['sample_time'], float)
     assert flat['system.A'] == [0, 1.0, 0, 0] and flat['horizon'] == 1
-    model = load_model(str(path))
+    model = load_model(path)
     assert model.sample_time == 1e-3 and model.steps == 1000
     assert model.Sigma.tolist() == [[0.25, 0.0], [0.0, 0.25]]
     assert model.x0.tolist() == [0.5, 0.0]
 
 
-def test_the_command_line_reads_1e_minus_3(tmp_path, capsys):
-    path = tmp_path / 'odd.yaml'
-    path.write_text(ODD_NUMBERS)
-    assert main(['energy', '--params', str(path), '--p1', '0.9', '--json']) == 0
+def test_the_command_line_reads_1e_minus_3(capsys):
+    assert main(['energy', '--params', ODD_NUMBERS_FILE, '--p1', '0.9', '--json']) == 0
     assert '"sample_time": 0.001' in capsys.readouterr().out
 
 
