@@ -161,7 +161,7 @@ def main():
     from rclpy.signals import SignalHandlerOptions
 
     from qeelgs_ros.engine import Solver
-    from qeelgs_ros.params.config import load_model
+    from qeelgs_ros.params import load_model
 
     print(f'qeelgs demo: node on {os.path.relpath(PARAMS, ROOT)}, '
           f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}, discovery on localhost")

@@ -11,7 +11,7 @@ import pytest
 
 from qeelgs_ros.cli.main import main
 from qeelgs_ros.engine import Solver
-from qeelgs_ros.params.config import load_model
+from qeelgs_ros.params import load_model
 from support.paths import ROOT
 
 CONFIG = os.path.join(ROOT, 'config', '')

@@ -11,7 +11,7 @@ from qeelgs_interfaces.srv import ComputeMinEnergy, ComputeProbability, ComputeS
 
 from qeelgs_ros.engine import ModelError, Solver
 from qeelgs_ros.node import conversions
-from qeelgs_ros.params.config import load_model
+from qeelgs_ros.params import load_model
 
 DRONE = load_model(__file__.rsplit('/test/', 1)[0] + '/config/drone_altitude.yaml')
 

@@ -16,7 +16,7 @@ from qeelgs_interfaces.action import ExecutePlan, Validate
 from qeelgs_interfaces.msg import ControlTrajectory
 from qeelgs_interfaces.srv import ComputeMinEnergy
 from qeelgs_ros.engine import Solver
-from qeelgs_ros.params.config import load_model
+from qeelgs_ros.params import load_model
 from qeelgs_ros.validation.checks import validate_quick
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray

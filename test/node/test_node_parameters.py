@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 from qeelgs_interfaces.srv import ComputeMinEnergy, ComputeSnr, PlanTrajectory
 from qeelgs_ros.engine import Solver
-from qeelgs_ros.params.config import load_model, load_parameter_file, model_from_parameters
-from qeelgs_ros.params.config import MODEL_PARAMETER_NAMES
+from qeelgs_ros.params import (load_model, load_parameter_file, model_from_parameters,
+                               MODEL_PARAMETER_NAMES)
 from rcl_interfaces.msg import ParameterType
 from rclpy.parameter import Parameter
 from support.ros_harness import DRONE, node_command, ros_env, RosClient, serve

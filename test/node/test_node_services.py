@@ -13,7 +13,7 @@ import pytest
 from qeelgs_interfaces.srv import ComputeMinEnergy, ComputeProbability, ComputeSnr, PlanTrajectory
 
 from qeelgs_ros.engine import Solver
-from qeelgs_ros.params.config import load_model
+from qeelgs_ros.params import load_model
 from support.ros_harness import DRONE, RosClient, serve
 
 pytestmark = pytest.mark.ros

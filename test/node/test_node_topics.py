@@ -12,7 +12,7 @@ import pytest
 from qeelgs_interfaces.msg import ControlTrajectory, StateEstimate
 from qeelgs_interfaces.srv import ComputeMinEnergy, PlanTrajectory
 from qeelgs_ros.engine import Solver
-from qeelgs_ros.params.config import load_model
+from qeelgs_ros.params import load_model
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from support.ros_harness import DRONE, NodeProcess, RosClient
 

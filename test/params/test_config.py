@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from qeelgs_ros.engine import ModelError, Solver
-from qeelgs_ros.params.config import (load_model, load_parameter_file, model_from_parameters,
-                                      MODEL_PARAMETERS, parameters_from_model)
+from qeelgs_ros.params import (load_model, load_parameter_file, model_from_parameters,
+                               MODEL_PARAMETERS, parameters_from_model)
 from support.paths import ROOT
 
 DRONE = """
