@@ -227,12 +227,16 @@ class ParameterCallbacks:
             if staged.touches_state:
                 self._state_estimate = None
             elif estimate is not None:
-                updated = with_estimate(solver.model, estimate)
+                reason = 'state dimension changed'
+                try:
+                    updated = with_estimate(solver.model, estimate)
+                except ModelError as error:
+                    updated, reason = None, str(error)
                 if updated is None:
                     self._state_estimate = None
                     self.get_logger().warning(
-                        'the state estimate from ~/state no longer fits the model '
-                        '(state dimension changed); using initial_state.* again')
+                        f'the state estimate from ~/state no longer fits the model ({reason}); '
+                        'using initial_state.* again')
                 elif self._state_generation != staged.generation:
                     solver = solver.with_model(updated)
             self._solver = solver
