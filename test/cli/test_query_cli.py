@@ -13,26 +13,13 @@ import subprocess
 import sys
 
 import pytest
-from qeelgs_interfaces.srv import ComputeMinEnergy
 
 from qeelgs_ros.cli.main import main
 from qeelgs_ros.node import conversions
-from support.ros_harness import PLANAR, ros_env, RosClient, serve
+from support.ros_harness import PLANAR, ros_env
 
 pytestmark = pytest.mark.ros
-
-
-@pytest.fixture(scope='module')
-def node(ros):
-    yield from serve(PLANAR)
-
-
-@pytest.fixture(scope='module')
-def ready(node):
-    with RosClient('test_query_ready') as client:
-        assert client.wait_for_service(ComputeMinEnergy, 'compute_min_energy'), node.stderr()
-        assert client.wait_answering()
-    return node
+NODE_CONFIG = PLANAR  # the node of the conftest fixtures
 
 
 def run(capsys, *argv):
@@ -65,7 +52,7 @@ CASES = [
 
 
 @pytest.mark.parametrize('case', CASES, ids=[' '.join(c) for c in CASES])
-def test_query_json_equals_the_offline_json(ready, capsys, case):
+def test_query_json_equals_the_offline_json(client, capsys, case):
     kind, *options = case
     offline, online = records(capsys, kind, *options)
     assert list(online) == [key for key in offline if key in online]  # same order
@@ -75,7 +62,7 @@ def test_query_json_equals_the_offline_json(ready, capsys, case):
     assert missing <= set(conversions.missing_keys(kind))
 
 
-def test_query_text_output(ready, capsys):
+def test_query_text_output(client, capsys):
     code, out, err = run(capsys, 'query', 'energy', '--p1', '0.9', '--timeout', '20')
     assert code == 0, err
     assert out.splitlines()[0] == 'Minimal energy (quantile-energy equality)'
@@ -85,7 +72,7 @@ def test_query_text_output(ready, capsys):
     assert 'u ' not in out and 'steps' in out
 
 
-def test_query_plan_writes_csv(ready, capsys, tmp_path):
+def test_query_plan_writes_csv(client, capsys, tmp_path):
     online, offline = tmp_path / 'online.csv', tmp_path / 'offline.csv'
     code, _, err = run(capsys, 'query', 'plan', '--p1', '0.9', '--csv', str(online),
                        '--timeout', '20')
@@ -102,7 +89,7 @@ def test_query_plan_writes_csv(ready, capsys, tmp_path):
     ('plan', '--p1', '0.9', '--sample-time', '0.3'),
     ('probability', '--energy', '-1'),
 ], ids=['p1', 'w-length', 'w-zero', 'sample-time', 'energy'])
-def test_refused_request_exits_2_with_the_offline_message(ready, capsys, options):
+def test_refused_request_exits_2_with_the_offline_message(client, capsys, options):
     kind, *rest = options
     code, out, err = run(capsys, 'query', kind, *rest, '--timeout', '20')
     assert code == 2 and out == ''
@@ -113,7 +100,7 @@ def test_refused_request_exits_2_with_the_offline_message(ready, capsys, options
     assert online == err.split('error: ', 1)[1]
 
 
-def test_console_script_against_the_node(ready):
+def test_console_script_against_the_node(client):
     command = [sys.executable, '-m', 'qeelgs_ros.cli.main', 'query', 'snr', '--json',
                '--timeout', '20']
     done = subprocess.run(command, capture_output=True, text=True, env=ros_env(), timeout=60)

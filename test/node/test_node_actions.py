@@ -20,7 +20,7 @@ from qeelgs_ros.params import load_model
 from qeelgs_ros.validation.checks import validate_quick
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
-from support.ros_harness import DRONE, NodeProcess, RosClient, serve
+from support.ros_harness import Collector, DRONE, NodeProcess, RosClient
 
 pytestmark = pytest.mark.ros
 
@@ -29,23 +29,10 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
 COMMANDS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
 
-@pytest.fixture(scope='module')
-def node(ros):
-    yield from serve(DRONE)
-
-
-@pytest.fixture(scope='module')
-def client(node):
-    with RosClient('test_actions_client') as ros_client:
-        assert ros_client.wait_for_service(ComputeMinEnergy, 'compute_min_energy')
-        assert ros_client.action(ExecutePlan, 'execute_plan').wait_for_server(timeout_sec=20)
-        yield ros_client
-
-
 @pytest.fixture
 def commands(client):
     collector = client.collect(Float64MultiArray, '/qeelgs/control_command', COMMANDS)
-    time.sleep(0.3)  # let the subscription match before a goal starts streaming
+    assert collector.wait_matched()  # before a goal starts streaming
     yield collector
     client.drop(collector)
 
@@ -54,7 +41,6 @@ class Feedback:
     """Feedback messages of one goal."""
 
     def __init__(self):
-        from support.ros_harness import Collector
         self.collector = Collector()
 
     def __call__(self, msg):

@@ -19,7 +19,7 @@ from qeelgs_ros.params import (load_model, load_parameter_file, model_from_param
                                MODEL_PARAMETER_NAMES)
 from rcl_interfaces.msg import ParameterType
 from rclpy.parameter import Parameter
-from support.ros_harness import DRONE, node_command, ros_env, RosClient, serve
+from support.ros_harness import DRONE, node_command, ros_env, serve
 
 pytestmark = pytest.mark.ros
 
@@ -97,13 +97,6 @@ def test_bad_parameter_file_exits_2_with_the_reason(startups, key):
 @pytest.fixture(scope='module')
 def node(ros, startups):
     yield from serve(DRONE)
-
-
-@pytest.fixture(scope='module')
-def client(node):
-    with RosClient('test_parameters_client') as ros_client:
-        assert ros_client.wait_for_service(ComputeMinEnergy, 'compute_min_energy')
-        yield ros_client
 
 
 @pytest.fixture(scope='module')

@@ -14,21 +14,9 @@ from qeelgs_interfaces.srv import ComputeMinEnergy, ComputeProbability, ComputeS
 
 from qeelgs_ros.engine import Solver
 from qeelgs_ros.params import load_model
-from support.ros_harness import DRONE, RosClient, serve
+from support.ros_harness import DRONE
 
 pytestmark = pytest.mark.ros
-
-
-@pytest.fixture(scope='module')
-def node(ros):
-    yield from serve(DRONE)
-
-
-@pytest.fixture(scope='module')
-def client(node):
-    with RosClient('test_services_client') as ros_client:
-        assert ros_client.wait_for_service(ComputeMinEnergy, 'compute_min_energy'), node.stderr()
-        yield ros_client
 
 
 @pytest.fixture(scope='module')

@@ -14,38 +14,12 @@ from qeelgs_interfaces.srv import ComputeMinEnergy, PlanTrajectory
 from qeelgs_ros.engine import Solver
 from qeelgs_ros.params import load_model
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from support.ros_harness import DRONE, NodeProcess, RosClient
+from support.ros_harness import DRONE
 
 pytestmark = pytest.mark.ros
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
-
-
-class Holder:
-    """The module's node process (replaced by the restart test)."""
-
-    process = None
-
-
-@pytest.fixture(scope='module')
-def node(ros):
-    holder = Holder()
-    holder.process = NodeProcess(DRONE)
-    yield holder
-    process = holder.process
-    code = process.stop()
-    stderr = process.stderr()
-    process.cleanup()
-    assert code == 0, stderr
-    assert 'Traceback' not in stderr and 'terminate called' not in stderr
-
-
-@pytest.fixture(scope='module')
-def client(node):
-    with RosClient('test_topics_client') as ros_client:
-        assert ros_client.wait_for_service(ComputeMinEnergy, 'compute_min_energy')
-        yield ros_client
 
 
 def energy(client, **kwargs):
@@ -138,11 +112,11 @@ def test_bad_state_estimate_is_ignored_with_a_warning(node, client, mean, covari
     publisher = client.node.create_publisher(StateEstimate, '/qeelgs/state', 10)
     try:
         msg = StateEstimate(mean=mean, covariance=covariance)
-        assert publish_until(client, publisher, msg, lambda: words in node.process.stderr())
+        assert publish_until(client, publisher, msg, lambda: words in node.stderr())
     finally:
         client.node.destroy_publisher(publisher)
     assert energy(client, p1=0.9).p0 == baseline
-    assert 'Traceback' not in node.process.stderr()
+    assert 'Traceback' not in node.stderr()
 
 
 def test_diagnostics_report_the_model(client):
@@ -169,10 +143,8 @@ def test_restarted_node_republishes_nothing_stale(node, client):
     response = client.call(PlanTrajectory, 'plan_trajectory',
                            PlanTrajectory.Request(p1=0.9, publish=True))
     assert response.success
-    assert node.process.stop() == 0
-    node.process.cleanup()
-    node.process = NodeProcess(DRONE)
-    assert client.wait_answering(), node.process.stderr()
+    assert node.restart() == 0
+    assert client.wait_answering(), node.stderr()
     late = client.collect(ControlTrajectory, '/qeelgs/control_trajectory', LATCHED)
     assert not late.wait_count(1, timeout=2.0)
     fresh = client.call(PlanTrajectory, 'plan_trajectory',

@@ -66,7 +66,7 @@ NODE_DEFAULTS = {'max_plan_steps': 1_000_000, 'frame_id': '', 'execute_publish_t
 
 def model_specs():
     """Return the model parameters' specs by name (the engine's table)."""
-    from qeelgs_ros.params.config import MODEL_PARAMETERS
+    from qeelgs_ros.params import MODEL_PARAMETERS
     return {spec.name: spec for spec in MODEL_PARAMETERS}
 
 
@@ -75,6 +75,8 @@ def plain_parameters(flat):
     out = {}
     for name, spec in model_specs().items():
         value = flat.get(name, spec.default)
+        if value is None:
+            continue  # required and absent: the file itself is refused
         if spec.kind == 'double_array':
             value = [float(v) for v in np.asarray(value, dtype=float).ravel()]
         elif spec.kind == 'double':
@@ -87,7 +89,7 @@ def plain_parameters(flat):
 
 def base_parameters():
     """Return the model values of the four parameter files, by file name."""
-    from qeelgs_ros.params.config import load_parameter_file
+    from qeelgs_ros.params import load_parameter_file
     return {name: plain_parameters(load_parameter_file(os.path.join(CONFIG, name)))
             for name in CONFIGS}
 

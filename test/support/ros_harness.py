@@ -27,7 +27,7 @@ import tempfile
 import threading
 import time
 
-from qeelgs_ros.node.qeelgs_node import Spinner
+from qeelgs_ros.node.spinning import Spinner
 from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
 from rcl_interfaces.srv import SetParametersAtomically
 import rclpy
