@@ -30,9 +30,9 @@ if ROOT not in sys.path:
     sys.path.insert(0, ROOT)
 
 from bench import common  # noqa: E402  (the repository root is put on the path first)
+from qeelgs_ros import simulation  # noqa: E402
 from qeelgs_ros.engine import Model, Solver  # noqa: E402
-from qeelgs_ros.simulation import montecarlo  # noqa: E402
-from qeelgs_ros.validation.checks import prepare  # noqa: E402
+from qeelgs_ros.validation import prepare  # noqa: E402
 
 #: Paths, steps and repetitions of the timed runs (full, quick).
 PATHS = (10**6, 10**5)
@@ -56,11 +56,11 @@ def _simulation(setup, paths, log_likelihood=True, seed=0, steps=None):
     model = setup.model
     plan = setup.solver.plan(**setup.probabilities)
     inputs = plan.u if steps is None else plan.u[:steps]
-    statistics = {'event': montecarlo.halfspace(model.w, model.threshold)}
+    statistics = {'event': simulation.halfspace(model.w, model.threshold)}
     chain = setup.chain
 
     def simulate():
-        return montecarlo.simulate_zoh(chain, inputs, paths, seed=seed, statistics=statistics,
+        return simulation.simulate_zoh(chain, inputs, paths, seed=seed, statistics=statistics,
                                        log_likelihood=log_likelihood)
     return simulate
 
@@ -90,10 +90,10 @@ def chunk_independent(setup, paths=50_000):
     """Return whether one block per chunk gives the default chunking's numbers bit for bit."""
     model, chain = setup.model, setup.chain
     inputs = setup.solver.plan(**setup.probabilities).u
-    statistics = {'event': montecarlo.halfspace(model.w, model.threshold)}
-    runs = [montecarlo.simulate_zoh(chain, inputs, paths, seed=3, statistics=statistics,
+    statistics = {'event': simulation.halfspace(model.w, model.threshold)}
+    runs = [simulation.simulate_zoh(chain, inputs, paths, seed=3, statistics=statistics,
                                     log_likelihood=True, chunk=chunk)
-            for chunk in (None, montecarlo.block_paths(model.state_dim))]
+            for chunk in (None, simulation.block_paths(model.state_dim))]
     return runs[0].estimates == runs[1].estimates
 
 
@@ -148,7 +148,7 @@ def run(quick=False):
         'summary': summary, 'targets': targets, 'rows': rows, 'time_s': timing,
         'paths_per_s': rate, 'paths': paths, 'steps': STEPS, 'reps': reps,
         'peak_memory_mb': memory, 'memory_paths': memory_paths,
-        'chunk_paths': montecarlo.chunk_paths(2, 2), 'block_paths': montecarlo.block_paths(2),
+        'chunk_paths': simulation.chunk_paths(2, 2), 'block_paths': simulation.block_paths(2),
         'chunk_independent': chunk_independent(setup), 'quick': quick,
     }
 

@@ -1,7 +1,7 @@
 """
 ``qeelgs validate``: simulate the controlled system and compare with the engine.
 
-Runs the checks of :mod:`qeelgs_ros.validation.checks` on a parameter file and
+Runs the checks of :mod:`qeelgs_ros.validation` on a parameter file and
 prints one line per check (value, expected, SE, PASS/FAIL), or one JSON object
 with ``--json``.  Exit code 0 when every check passes, 1 when one fails, 2 on
 bad input.  A progress bar goes to stderr when it is a terminal.
@@ -19,7 +19,7 @@ from . import options
 from .output import json_safe
 from ..engine import Solver
 from ..params.config import load_model
-from ..validation.checks import CHECKS, DEFAULT_PATHS, run_validation, SE_MULTIPLE
+from ..validation import CHECKS, DEFAULT_PATHS, run_validation, SE_MULTIPLE
 
 
 def count(text):

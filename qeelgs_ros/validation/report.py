@@ -14,10 +14,13 @@ from matplotlib.figure import Figure
 import numpy as np
 from scipy.stats import norm
 
-from . import checks as validation
-from .checks import SE_MULTIPLE
+from .halfspace import check_halfspace
+from .outcome import SE_MULTIPLE
+from .request import baseline_arguments
+from .sampling import sampling_curve
+from .simulations import SimulationCache
+from .. import simulation
 from ..engine import ModelError
-from ..simulation import montecarlo
 
 #: File names of the figures (prefixed by ``name_`` when a name is given).
 FIGURES = ('tradeoff', 'horizon', 'sampling', 'histogram')
@@ -57,14 +60,14 @@ def tradeoff_data(report, paths=None, seed=None, progress=None, should_stop=None
     setup = report.setup
     paths = int(paths or report.paths)
     seed = report.seed if seed is None else seed
-    baseline = validation.baseline_arguments(setup.baseline)
+    baseline = baseline_arguments(setup.baseline)
     p0, p1 = setup.baseline.p, setup.target.p
     end = 1.0 - (1.0 - p1) / 3.0 if p1 >= p0 else p1 / 3.0
     curve_p = np.linspace(p0, end, 200)[1:]
     curve_e = np.array([setup.solver.min_energy(p1=p, **baseline).e_min for p in curve_p])
     targets = _targets(setup, count)
     model = setup.model
-    statistic = {'event': montecarlo.halfspace(model.w, model.threshold)}
+    statistic = {'event': simulation.halfspace(model.w, model.threshold)}
     energies, estimates, errors = [], [], []
     for index, target in enumerate(targets):
         plan = setup.solver.plan(p1=float(target), **baseline)
@@ -72,7 +75,7 @@ def tradeoff_data(report, paths=None, seed=None, progress=None, should_stop=None
         def step(fraction, estimate, se, index=index):
             if progress is not None:
                 progress((index + fraction) / len(targets), estimate, se)
-        result = montecarlo.simulate_zoh(
+        result = simulation.simulate_zoh(
             setup.chain, plan.u, paths, seed=np.random.SeedSequence(seed, spawn_key=(8, index)),
             statistics=statistic, x0=model.x0, P0=model.P0, progress=step,
             should_stop=should_stop)
@@ -265,7 +268,7 @@ def write_report(report, directory, name=None, source=None, progress=None, shoul
     Parameters
     ----------
     report : ValidationReport
-        The run to report (:func:`qeelgs_ros.validation.checks.run_validation`).
+        The run to report (:func:`qeelgs_ros.validation.run_validation`).
     directory : str
         Created when missing.
     name : str, optional
@@ -298,15 +301,14 @@ def write_report(report, directory, name=None, source=None, progress=None, shoul
 
     histograms = report.data.get('histograms')
     if histograms is None:
-        cache = {}
-        validation.check_halfspace(setup, report.paths, report.seed, cache=cache,
-                                   progress=part(0.0, 0.2), should_stop=should_stop)
-        histograms = {'plan': cache['plan'][1].histograms['y'],
-                      'baseline': cache['baseline'].histograms['y']}
+        cache = SimulationCache()
+        check_halfspace(setup, report.paths, report.seed, cache=cache, progress=part(0.0, 0.2),
+                        should_stop=should_stop)
+        histograms = cache.histograms()
     trade = tradeoff_data(report, progress=part(0.2, 0.8), should_stop=should_stop)
     files['tradeoff'] = _save(plot_tradeoff(trade, setup), path('tradeoff'))
     files['horizon'] = _save(plot_horizon(horizon_data(report), setup), path('horizon'))
-    curve = report.data.get('sampling') or validation.sampling_curve(setup)
+    curve = report.data.get('sampling') or sampling_curve(setup)
     files['sampling'] = _save(plot_sampling(curve, setup), path('sampling'))
     files['histogram'] = _save(plot_histogram(histograms, setup), path('histogram'))
     report_path = os.path.join(directory, 'report.md')
