@@ -16,6 +16,7 @@ from scipy.special import ndtr
 from .outcome import statistical
 from .progress import Tracker
 from .request import check_paths, DEFAULT_PATHS, seed_sequence
+from .simulations import cached
 from .. import simulation
 
 __all__ = ['BIAS_FRACTION', 'check_continuous', 'continuous_simulation', 'cost', 'fine_grid',
@@ -120,29 +121,28 @@ def fine_grid(setup, paths=DEFAULT_PATHS, control=None):
 
 def grid_for(setup, paths, control, cache):
     """Return the fine grid of ``control``; the matched filter's is kept in ``cache``."""
-    if control is None and cache is not None:
-        if cache.grid is None:
-            cache.grid = fine_grid(setup, paths)
-        return cache.grid
-    return fine_grid(setup, paths, control)
+    if control is not None:
+        return fine_grid(setup, paths, control)
+    return cached(cache, 'grid', lambda: fine_grid(setup, paths))
 
 
 def continuous_simulation(setup, paths, seed, grid, control, cache, tracker, should_stop):
     """Simulate the continuous control on its fine grid: the event and the likelihood ratio."""
-    if control is None and cache is not None and cache.continuous is not None:
-        return cache.continuous
     model = setup.model
     cost = paths * grid.steps
-    result = simulation.simulate(
-        grid.chain.A_d, grid.chain.Sigma_d, grid.drift, paths, seed=seed_sequence(seed, SEED_KEY),
-        statistics={'event': simulation.halfspace(model.w, model.threshold)}, x0=model.x0,
-        P0=model.P0, log_likelihood=True,
-        progress=tracker.simulation(cost) if tracker else None, should_stop=should_stop)
-    if tracker:
-        tracker.advance(cost)
-    if control is None and cache is not None:
-        cache.continuous = result
-    return result
+
+    def compute():
+        result = simulation.simulate(
+            grid.chain.A_d, grid.chain.Sigma_d, grid.drift, paths,
+            seed=seed_sequence(seed, SEED_KEY),
+            statistics={'event': simulation.halfspace(model.w, model.threshold)}, x0=model.x0,
+            P0=model.P0, log_likelihood=True,
+            progress=tracker.simulation(cost) if tracker else None, should_stop=should_stop)
+        if tracker:
+            tracker.advance(cost)
+        return result
+    # A replaced control is never cached: the cache holds the matched filter's paths.
+    return cached(None if control is not None else cache, 'continuous', compute)
 
 
 def check_continuous(setup, paths=DEFAULT_PATHS, seed=0, control=None, progress=None,

@@ -16,7 +16,7 @@ from scipy.special import ndtri
 from .outcome import statistical
 from .progress import Tracker
 from .request import check_paths, DEFAULT_PATHS, seed_sequence
-from .simulations import PlannedRun, simulate_inputs
+from .simulations import cached, PlannedRun, simulate_inputs
 from ..simulation import Estimate
 
 __all__ = ['baseline_simulation', 'check_halfspace', 'cost', 'discrete_plan_simulation',
@@ -76,41 +76,31 @@ def implied_energy(gap, r2):
 
 def plan_simulation(setup, paths, seed, cache, tracker, should_stop):
     """Return the :class:`PlannedRun` of the engine's ZOH plan (with the likelihood ratio)."""
-    if cache is not None and cache.plan is not None:
-        return cache.plan
-    plan = setup.solver.plan(**setup.probabilities)
-    run = PlannedRun(plan, simulate_inputs(
-        setup, plan.u, paths, seed_sequence(seed, SEED_KEY, PLAN_KEY), tracker,
-        should_stop, log_likelihood=True))
-    if cache is not None:
-        cache.plan = run
-    return run
+    def compute():
+        plan = setup.solver.plan(**setup.probabilities)
+        stream = seed_sequence(seed, SEED_KEY, PLAN_KEY)
+        return PlannedRun(plan, simulate_inputs(setup, plan.u, paths, stream, tracker,
+                                                should_stop, log_likelihood=True))
+    return cached(cache, 'plan', compute)
 
 
 def baseline_simulation(setup, paths, seed, cache, tracker, should_stop):
     """Return the :class:`SimulationResult` without control."""
-    if cache is not None and cache.baseline is not None:
-        return cache.baseline
     zero = np.zeros((setup.steps, setup.model.input_dim))
-    result = simulate_inputs(setup, zero, paths,
-                             seed_sequence(seed, SEED_KEY, BASELINE_KEY), tracker,
-                             should_stop, primary=False)
-    if cache is not None:
-        cache.baseline = result
-    return result
+    stream = seed_sequence(seed, SEED_KEY, BASELINE_KEY)
+    return cached(cache, 'baseline', lambda: simulate_inputs(
+        setup, zero, paths, stream, tracker, should_stop, primary=False))
 
 
 def discrete_plan_simulation(setup, paths, seed, cache, tracker, should_stop):
     """Return the :class:`PlannedRun` of Theorem 2's sequence (metric ``1/2 sum U^T M_d U``)."""
-    if cache is not None and cache.discrete_plan is not None:
-        return cache.discrete_plan
-    plan = setup.solver.plan(mode='discrete', **setup.probabilities)
-    run = PlannedRun(plan, simulate_inputs(
-        setup, plan.u, paths, seed_sequence(seed, SEED_KEY, DISCRETE_PLAN_KEY),
-        tracker, should_stop, log_likelihood=True, primary=False))
-    if cache is not None:
-        cache.discrete_plan = run
-    return run
+    def compute():
+        plan = setup.solver.plan(mode='discrete', **setup.probabilities)
+        stream = seed_sequence(seed, SEED_KEY, DISCRETE_PLAN_KEY)
+        return PlannedRun(plan, simulate_inputs(setup, plan.u, paths, stream, tracker,
+                                                should_stop, log_likelihood=True,
+                                                primary=False))
+    return cached(cache, 'discrete_plan', compute)
 
 
 def check_halfspace(setup, paths=DEFAULT_PATHS, seed=0, inputs=None, progress=None,

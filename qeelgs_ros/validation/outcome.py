@@ -126,10 +126,8 @@ def aggregate(name, number, cases, detail):
 
     Parameters
     ----------
-    name : str
-        Identifier of the check.
-    number : int
-        The check it belongs to.
+    name, number
+        As for :func:`statistical`.
     cases : list of Case
         The estimates, each with its prediction and label.
     detail : str

@@ -12,6 +12,7 @@ import math
 import numpy as np
 
 from .outcome import Check, ENERGY_RTOL
+from .simulations import cached
 
 __all__ = ['check_sampling', 'cost', 'NUMBER', 'RULE_OF_THUMB', 'run', 'SAMPLING_STEPS',
            'sampling_curve', 'SamplingCurve', 'SEED_KEY', 'TITLE']
@@ -152,8 +153,4 @@ def check_sampling(setup, curve=None):
 
 def run(setup, paths, seed, progress=None, should_stop=None, cache=None):
     """Run this check as part of a validation (:func:`.run.run_validation`)."""
-    if cache is None:
-        return check_sampling(setup)
-    if cache.sampling is None:
-        cache.sampling = sampling_curve(setup)
-    return check_sampling(setup, cache.sampling)
+    return check_sampling(setup, cached(cache, 'sampling', lambda: sampling_curve(setup)))

@@ -13,7 +13,8 @@ import numpy as np
 from .. import simulation
 from ..simulation import HistogramRequest, SimulationResult
 
-__all__ = ['costates', 'histogram_edges', 'PlannedRun', 'SimulationCache', 'simulate_inputs']
+__all__ = ['cached', 'costates', 'histogram_edges', 'PlannedRun', 'SimulationCache',
+           'simulate_inputs']
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,28 @@ class SimulationCache:
             return None
         return {'plan': self.plan.result.histograms['y'],
                 'baseline': self.baseline.histograms['y']}
+
+
+def cached(cache, name, compute):
+    """
+    Return ``cache.<name>``, computed by ``compute()`` and stored on first use.
+
+    Parameters
+    ----------
+    cache : SimulationCache or None
+        None: always compute, store nothing.
+    name : str
+        A field of :class:`SimulationCache`.
+    compute : callable
+        ``compute()`` returns the value.
+
+    """
+    if cache is not None and getattr(cache, name) is not None:
+        return getattr(cache, name)
+    value = compute()
+    if cache is not None:
+        setattr(cache, name, value)
+    return value
 
 
 def histogram_edges(setup, bins=120):

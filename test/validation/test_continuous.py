@@ -1,10 +1,4 @@
-"""
-Check 2: the continuous matched filter on a fine grid (and check 3 with a wrong control).
-
-Each statistical check passes within 4 SE; with fixed seeds the outcomes are
-repeatable.  "Fails" tests feed a deliberately wrong plan, control or energy
-through the check functions' parameters (never by patching the engine).
-"""
+"""Check 2: the continuous matched filter on a fine grid (and check 3 with a wrong control)."""
 
 import math
 

@@ -1,10 +1,4 @@
-"""
-Check 5: interval and ball events against the halfspace bound.
-
-Each statistical check passes within 4 SE; with fixed seeds the outcomes are
-repeatable.  "Fails" tests feed a deliberately wrong plan, control or energy
-through the check functions' parameters (never by patching the engine).
-"""
+"""Check 5: interval and ball events against the halfspace bound."""
 
 import pytest
 from qeelgs_ros.engine import Model, Solver

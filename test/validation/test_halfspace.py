@@ -1,10 +1,4 @@
-"""
-Check 1: the halfspace probability under the plans and without control.
-
-Each statistical check passes within 4 SE; with fixed seeds the outcomes are
-repeatable.  "Fails" tests feed a deliberately wrong plan, control or energy
-through the check functions' parameters (never by patching the engine).
-"""
+"""Check 1: the halfspace probability under the plans and without control."""
 
 import math
 

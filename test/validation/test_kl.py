@@ -1,10 +1,4 @@
-"""
-Check 3: the KL-energy identity on the fine grid and on the sampled chain.
-
-Each statistical check passes within 4 SE; with fixed seeds the outcomes are
-repeatable.  "Fails" tests feed a deliberately wrong plan, control or energy
-through the check functions' parameters (never by patching the engine).
-"""
+"""Check 3: the KL-energy identity on the fine grid and on the sampled chain."""
 
 import dataclasses
 import math

@@ -1,10 +1,4 @@
-"""
-Check 4: random admissible inputs never cost less than E_min.
-
-Each statistical check passes within 4 SE; with fixed seeds the outcomes are
-repeatable.  "Fails" tests feed a deliberately wrong plan, control or energy
-through the check functions' parameters (never by patching the engine).
-"""
+"""Check 4: random admissible inputs never cost less than E_min."""
 
 import dataclasses
 

@@ -1,10 +1,4 @@
-"""
-The request being validated: threshold for p0, a sample time when there is none.
-
-Each statistical check passes within 4 SE; with fixed seeds the outcomes are
-repeatable.  "Fails" tests feed a deliberately wrong plan, control or energy
-through the check functions' parameters (never by patching the engine).
-"""
+"""The request being validated: threshold for p0, a sample time when there is none."""
 
 import math
 

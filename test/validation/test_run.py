@@ -1,10 +1,4 @@
-"""
-The run: selection, progress, determinism, the quick validation of the action, cancel.
-
-Each statistical check passes within 4 SE; with fixed seeds the outcomes are
-repeatable.  "Fails" tests feed a deliberately wrong plan, control or energy
-through the check functions' parameters (never by patching the engine).
-"""
+"""The run: selection, progress, determinism, the quick validation of the action, cancel."""
 
 import json
 

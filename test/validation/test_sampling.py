@@ -1,10 +1,4 @@
-"""
-Check 7: the sampled energies against E_min and the rule of thumb.
-
-Each statistical check passes within 4 SE; with fixed seeds the outcomes are
-repeatable.  "Fails" tests feed a deliberately wrong plan, control or energy
-through the check functions' parameters (never by patching the engine).
-"""
+"""Check 7: the sampled energies against E_min and the rule of thumb."""
 
 import numpy as np
 import pytest

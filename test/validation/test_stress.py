@@ -1,10 +1,4 @@
-"""
-Check 6: random directions and stress plants.
-
-Each statistical check passes within 4 SE; with fixed seeds the outcomes are
-repeatable.  "Fails" tests feed a deliberately wrong plan, control or energy
-through the check functions' parameters (never by patching the engine).
-"""
+"""Check 6: random directions and stress plants."""
 
 from qeelgs_ros.validation.stress import check_stress
 from validation_cases import assert_all_pass, names, PATHS

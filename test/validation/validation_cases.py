@@ -1,4 +1,10 @@
-"""Plants and helpers shared by the tests of the validation checks."""
+"""
+Plants and helpers shared by the tests of the validation checks.
+
+Each statistical check passes within 4 SE; with fixed seeds the outcomes are
+repeatable.  "Fails" tests feed a deliberately wrong plan, control or energy
+through the check functions' parameters (never by patching the engine).
+"""
 
 import numpy as np
 
