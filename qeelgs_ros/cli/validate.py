@@ -2,9 +2,13 @@
 ``qeelgs validate``: simulate the controlled system and compare with the engine.
 
 Runs the checks of :mod:`qeelgs_ros.validation` on a parameter file and
-prints one line per check (value, expected, SE, PASS/FAIL), or one JSON object
-with ``--json``.  Exit code 0 when every check passes, 1 when one fails, 2 on
-bad input.  A progress bar goes to stderr when it is a terminal.
+prints one line per check (value, expected, SE, PASS/FAIL/INCONCLUSIVE), or one
+JSON object with ``--json``.  A progress bar goes to stderr when it is a terminal.
+
+Exit codes (:data:`EXIT_CODES`): 0 every check passed; 1 a check failed (the
+engine and the simulation disagree); 2 bad input; 3 no check failed but one
+is inconclusive: too few paths to decide (a tail target), which is not a
+failure of the engine; the output names the ``--paths`` that would decide it.
 """
 
 import argparse
@@ -19,7 +23,13 @@ from . import options
 from .output import json_safe
 from ..engine import Solver
 from ..params.config import load_model
-from ..validation import CHECKS, DEFAULT_PATHS, run_validation, SE_MULTIPLE
+from ..validation import (CHECKS, DEFAULT_PATHS, FAILED, INCONCLUSIVE, PASSED, run_validation,
+                          SE_MULTIPLE)
+
+#: Exit code of each outcome of a run (2 is bad input, raised as ModelError).
+EXIT_CODES = {PASSED: 0, FAILED: 1, INCONCLUSIVE: 3}
+#: Verdict printed for each status of a check.
+VERDICTS = {'pass': 'PASS', 'fail': 'FAIL', 'inconclusive': 'INCONCLUSIVE'}
 
 
 def count(text):
@@ -104,20 +114,29 @@ def format_report(report, source, verbose=False):
     for check in report.checks:
         expected = f'{check.relation} {_number(check.expected)}'
         se = '-' if check.se is None else f'{check.se:.2e}'
-        verdict = 'PASS' if check.passed else 'FAIL'
+        verdict = VERDICTS[check.status]
         lines.append(f'  {check.number}  {check.name:<{width}}  {_number(check.value):>15}  '
                      f'{expected:>17}  {se:>9}  {verdict}')
         if verbose or not check.passed:
             lines.append(f'     {check.detail}')
-    failed = sum(not check.passed for check in report.checks)
-    total = len(report.checks)
-    lines.append(f'{"PASSED" if report.passed else "FAILED"}: {total - failed} of {total} checks '
-                 'passed')
+    lines.append(summary_line(report))
     return lines
 
 
+def summary_line(report):
+    """Return the last line of the output: the run's status and what to do when undecided."""
+    total = len(report.checks)
+    passed = sum(check.passed for check in report.checks)
+    undecided = sum(check.inconclusive for check in report.checks)
+    line = f'{report.status.upper()}: {passed} of {total} checks passed'
+    if undecided:
+        line += (f', {undecided} inconclusive (too few paths to decide; '
+                 f'--paths {report.paths_needed} would decide them)')
+    return line
+
+
 def validate(args):
-    """``qeelgs validate``; returns 0 (all checks pass), 1 (one fails) or 2 (via ModelError)."""
+    """``qeelgs validate``; returns the exit code of :data:`EXIT_CODES` (2 via ModelError)."""
     model = load_model(args.params, args.node_name)
     solver = Solver(model)
     with _Bar('validate') as bar:
@@ -141,13 +160,17 @@ def validate(args):
         sys.stdout.write('\n'.join(format_report(report, args.params, args.verbose)) + '\n')
         if files:
             sys.stdout.write(f'report written to {files["report"]}\n')
-    return 0 if report.passed else 1
+    return EXIT_CODES[report.status]
 
 
 def register(subparsers, parent):
     """Add the ``validate`` subcommand."""
     text = 'Monte Carlo validation of the engine on the controlled stochastic system'
-    sub = subparsers.add_parser('validate', parents=[parent], help=text, description=text)
+    epilog = ('exit codes: 0 every check passed, 1 a check failed, 2 bad input, 3 no check '
+              'failed but one is inconclusive (too few paths for a tail target: rerun with the '
+              '--paths it names)')
+    sub = subparsers.add_parser('validate', parents=[parent], help=text, description=text,
+                                epilog=epilog)
     sub.add_argument('--params', required=True, metavar='FILE', help='ROS 2 parameter YAML')
     sub.add_argument('--node-name', default='qeelgs',
                      help='node section to read (default: qeelgs)')

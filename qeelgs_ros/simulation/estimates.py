@@ -126,13 +126,8 @@ class HistogramRequest:
     """
     A scalar statistic to count in fixed bins.
 
-    Attributes
-    ----------
-    statistic : callable
-        ``f(terminal)`` with terminal states of shape (P, n), returning shape (P,).
-    edges : ndarray, shape (bins + 1,)
-        Increasing bin edges.
-
+    ``statistic(terminal)`` maps terminal states of shape (P, n) to shape (P,);
+    ``edges``, shape (bins + 1,), are the increasing bin edges.
     """
 
     statistic: object

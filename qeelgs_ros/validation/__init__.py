@@ -19,7 +19,8 @@ from .kl import check_kl
 from .optimality import check_optimality
 from .outcome import Check, SE_MULTIPLE
 from .request import baseline_arguments, DEFAULT_PATHS, MAX_PATHS, prepare, ValidationSetup
-from .run import CHECKS, QuickValidation, run_validation, validate_quick, ValidationReport
+from .run import (CHECKS, FAILED, INCONCLUSIVE, PASSED, QuickValidation, run_validation,
+                  validate_quick, ValidationReport)
 from .sampling import check_sampling, sampling_curve, SamplingCurve
 from .simulations import SimulationCache
 from .stress import check_stress
@@ -27,7 +28,7 @@ from ..simulation import Stopped
 
 __all__ = ['ball_energy', 'baseline_arguments', 'Check', 'CHECKS', 'check_continuous',
            'check_events', 'check_halfspace', 'check_kl', 'check_optimality', 'check_sampling',
-           'check_stress', 'DEFAULT_PATHS', 'fine_grid', 'FineGrid', 'interval_energies',
-           'MAX_PATHS', 'prepare', 'QuickValidation', 'run_validation', 'sampling_curve',
-           'SamplingCurve', 'SE_MULTIPLE', 'SimulationCache', 'Stopped', 'validate_quick',
-           'ValidationReport', 'ValidationSetup']
+           'check_stress', 'DEFAULT_PATHS', 'FAILED', 'fine_grid', 'FineGrid', 'INCONCLUSIVE',
+           'interval_energies', 'MAX_PATHS', 'PASSED', 'prepare', 'QuickValidation',
+           'run_validation', 'sampling_curve', 'SamplingCurve', 'SE_MULTIPLE', 'SimulationCache',
+           'Stopped', 'validate_quick', 'ValidationReport', 'ValidationSetup']

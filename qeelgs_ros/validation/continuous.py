@@ -172,7 +172,7 @@ def check_continuous(setup, paths=DEFAULT_PATHS, seed=0, control=None, progress=
     result = continuous_simulation(setup, paths, seed, grid, control, cache, tracker, should_stop)
     h = setup.model.horizon / grid.steps
     return [statistical(
-        'continuous_plan', NUMBER, result['event'], setup.target.p,
+        'continuous_plan', NUMBER, result['event'], setup.target,
         f'P(w^T X_T >= a) under u*(t); {paths} paths, fine grid K = {grid.steps} '
         f'(h = {h:.3g} s), grid bias <= {grid.bias_probability:.1e}')]
 

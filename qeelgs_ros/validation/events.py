@@ -206,7 +206,7 @@ def check_events(setup, paths=DEFAULT_PATHS, seed=0, progress=None, should_stop=
                                         complement=item['complement'])
         result = simulate_inputs(setup, inputs, paths, seed_sequence(seed, SEED_KEY, index),
                                  tracker, should_stop, statistics={'event': statistic})
-        cases.append(Case(result['event'], setup.target.p, f'L = {item["length"]:.3g} sd'))
+        cases.append(Case(result['event'], setup.target, f'L = {item["length"]:.3g} sd'))
     checks.append(aggregate('interval_probability', NUMBER, cases,
                             f'P(interval event) under the input found for it, {paths} paths'))
 
@@ -228,7 +228,7 @@ def check_events(setup, paths=DEFAULT_PATHS, seed=0, progress=None, should_stop=
                                      complement=ball['complement'])
     result = simulate_inputs(setup, inputs, paths, seed_sequence(seed, SEED_KEY, BALL_KEY),
                              tracker, should_stop, statistics={'event': statistic})
-    checks.append(statistical('ball_probability', NUMBER, result['event'], setup.target.p,
+    checks.append(statistical('ball_probability', NUMBER, result['event'], setup.target,
                               f'P(ball event) under the input found for it, {paths} paths'))
     return checks
 

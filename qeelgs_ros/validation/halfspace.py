@@ -13,7 +13,7 @@ import math
 import numpy as np
 from scipy.special import ndtri
 
-from .outcome import statistical
+from .outcome import paths_for_events, statistical
 from .progress import Tracker
 from .request import check_paths, DEFAULT_PATHS, seed_sequence
 from .simulations import cached, PlannedRun, simulate_inputs
@@ -159,18 +159,19 @@ def check_halfspace(setup, paths=DEFAULT_PATHS, seed=0, inputs=None, progress=No
     implied = implied_energy(gap, energy.r2)
     relative = abs(implied.value - energy.e_min) / energy.e_min if energy.e_min > 0 else 0.0
     return [
-        statistical('halfspace_plan', NUMBER, planned['event'], setup.target.p,
+        statistical('halfspace_plan', NUMBER, planned['event'], setup.target,
                     f'P(w^T X_T >= a) under the {source}; {where}'),
-        statistical('halfspace_discrete_plan', NUMBER, discrete['event'], setup.target.p,
+        statistical('halfspace_discrete_plan', NUMBER, discrete['event'], setup.target,
                     f'P(w^T X_T >= a) under the optimal sequence of the chain metric '
                     f'(Theorem 2); {where}'),
-        statistical('halfspace_no_control', NUMBER, baseline['event'], setup.baseline.p,
+        statistical('halfspace_no_control', NUMBER, baseline['event'], setup.baseline,
                     f'P(w^T X_T >= a) with U = 0; {where}'),
         statistical('halfspace_quantile_gap', NUMBER, gap, energy.z_gap,
                     'Phi^-1(p1_hat) - Phi^-1(p0_hat) against the planned quantile shift '
                     f'(delta-method SE); implied energy gap^2 / (2 R_T^2) = '
                     f'{implied.value:.8g} +- {implied.se:.2g} against E_min = '
-                    f'{energy.e_min:.8g} (relative deviation {relative:.2e})'),
+                    f'{energy.e_min:.8g} (relative deviation {relative:.2e})',
+                    paths_needed=paths_for_events(setup.target, setup.baseline)),
     ]
 
 

@@ -87,7 +87,7 @@ def tradeoff_data(report, paths=None, seed=None, progress=None, should_stop=None
             'se': np.array(errors)}
 
 
-def plot_tradeoff(data, setup):
+def plot_tradeoff(data, setup, run=''):
     """E_min against p1 with the simulated points, and their deviations in SE."""
     figure = _new_figure(rows=2)
     top, bottom = figure.subplots(2, 1, sharex=True, gridspec_kw={'height_ratios': [2.2, 1]})
@@ -98,9 +98,13 @@ def plot_tradeoff(data, setup):
                  label=f'simulated P(w^T X_T >= a) of each plan, +-{SE_MULTIPLE:g} SE')
     top.axvline(setup.target.p, color='0.6', lw=0.8, ls=':')
     top.set_ylabel('energy E (KL, dimensionless)')
-    top.set_title(f'Energy-probability trade-off (p0 = {setup.baseline.p:.4g})')
+    top.set_title(_titled(f'Energy-probability trade-off (p0 = {setup.baseline.p:.4g})', run),
+                  fontsize=10)
     top.legend(loc='upper left', fontsize=8)
-    z = (data['estimates'] - data['targets']) / data['se']
+    # A point without its rarer outcome has SE 0: it has no deviation in SE to show.
+    deviation = data['estimates'] - data['targets']
+    z = np.divide(deviation, data['se'], out=np.full_like(deviation, np.nan),
+                  where=data['se'] > 0)
     bottom.axhspan(-SE_MULTIPLE, SE_MULTIPLE, color='C2', alpha=0.12,
                    label=f'pass band +-{SE_MULTIPLE:g} SE')
     bottom.axhline(0.0, color='0.5', lw=0.8)
@@ -147,7 +151,7 @@ def horizon_data(report, points=40):
             'e_zoh': np.array(zoh), 'T0': model.horizon}
 
 
-def plot_horizon(data, setup):
+def plot_horizon(data, setup, run=''):
     """E_min(T) and E_zoh(T) on log axes, the configured horizon marked."""
     figure = _new_figure()
     axes = figure.subplots()
@@ -159,14 +163,24 @@ def plot_horizon(data, setup):
                  label=f'configured T = {data["T0"]:.3g} s')
     return _labelled(figure, axes, 'horizon T [s]', 'minimal energy E',
                      f'Energy against horizon (p0 = {setup.baseline.p:.4g} -> p1 = '
-                     f'{setup.target.p:.4g})', grid=True)
+                     f'{setup.target.p:.4g})', run, grid=True)
 
 
-def _labelled(figure, axes, xlabel, ylabel, title, grid=False):
+def run_label(report, source):
+    """Return what a figure says about its run: the parameter file, paths and seed."""
+    return f'{source}: {report.paths} paths, seed {report.seed}'
+
+
+def _titled(title, run):
+    """Return the title, with the run on a second line when there is one."""
+    return f'{title}\n{run}' if run else title
+
+
+def _labelled(figure, axes, xlabel, ylabel, title, run='', grid=False):
     """Label the axes, add the legend (and a grid), lay out; return the figure."""
     axes.set_xlabel(xlabel)
     axes.set_ylabel(ylabel)
-    axes.set_title(title)
+    axes.set_title(_titled(title, run), fontsize=10)
     axes.legend(fontsize=8)
     if grid:
         axes.grid(True, which='both', alpha=0.3)
@@ -174,7 +188,7 @@ def _labelled(figure, axes, xlabel, ylabel, title, grid=False):
     return figure
 
 
-def plot_sampling(curve, setup):
+def plot_sampling(curve, setup, run=''):
     """E_zoh(dt)/E_min and E_discrete(dt)/E_min with the paper's rule of thumb marked."""
     figure = _new_figure()
     axes = figure.subplots()
@@ -188,10 +202,10 @@ def plot_sampling(curve, setup):
         axes.axvline(curve.rule, color='C2', lw=1.0, ls='--',
                      label=f'rule of thumb 0.2/||A|| = {curve.rule:.3g} s')
     return _labelled(figure, axes, 'sample time dt [s]', 'energy / E_min',
-                     'Sampled energy against the continuous minimum', grid=True)
+                     'Sampled energy against the continuous minimum', run, grid=True)
 
 
-def plot_histogram(histograms, setup):
+def plot_histogram(histograms, setup, run=''):
     """Histogram of ``w^T X_T`` with and without the plan, with the predicted densities."""
     figure = _new_figure()
     axes = figure.subplots()
@@ -211,7 +225,8 @@ def plot_histogram(histograms, setup):
     axes.axvline(setup.model.threshold, color='k', lw=1.0, ls='--',
                  label=f'threshold a = {setup.model.threshold:.4g}')
     return _labelled(figure, axes, 'w^T X_T', 'density',
-                     f'Terminal statistic: p0 = {setup.baseline.p:.4g}, p1 = {setup.target.p:.4g}')
+                     f'Terminal statistic: p0 = {setup.baseline.p:.4g}, p1 = {setup.target.p:.4g}',
+                     run)
 
 
 def _save(figure, path):
@@ -233,7 +248,7 @@ def _markdown(report, source, files):
         '',
         f'{report.paths} paths per simulation, seed {report.seed}; statistical checks pass '
         f'when the prediction lies within {SE_MULTIPLE:g} standard errors. Overall: '
-        f'**{"PASSED" if report.passed else "FAILED"}**.',
+        f'**{report.status.upper()}**.',
         '',
         '| # | check | value | expected | SE | result |',
         '|---|---|---|---|---|---|',
@@ -243,7 +258,11 @@ def _markdown(report, source, files):
         value = '-' if check.value is None or not math.isfinite(check.value) \
             else f'{check.value:.8g}'
         lines.append(f'| {check.number} | {check.name} | {value} | {check.relation} '
-                     f'{check.expected:.8g} | {se} | {"PASS" if check.passed else "FAIL"} |')
+                     f'{check.expected:.8g} | {se} | {check.status.upper()} |')
+    if report.paths_needed is not None:
+        lines += ['', f'Inconclusive checks have too few paths to decide; `--paths '
+                  f'{report.paths_needed}` would decide them. That is not a failure of the '
+                  'engine.']
     lines += ['', '## What each check compared', '']
     lines += [f'- **{check.name}**: {check.detail}' for check in report.checks]
     if setup.notes:
@@ -306,11 +325,12 @@ def write_report(report, directory, name=None, source=None, progress=None, shoul
                         should_stop=should_stop)
         histograms = cache.histograms()
     trade = tradeoff_data(report, progress=part(0.2, 0.8), should_stop=should_stop)
-    files['tradeoff'] = _save(plot_tradeoff(trade, setup), path('tradeoff'))
-    files['horizon'] = _save(plot_horizon(horizon_data(report), setup), path('horizon'))
+    run = run_label(report, source or 'model')
+    files['tradeoff'] = _save(plot_tradeoff(trade, setup, run), path('tradeoff'))
+    files['horizon'] = _save(plot_horizon(horizon_data(report), setup, run), path('horizon'))
     curve = report.data.get('sampling') or sampling_curve(setup)
-    files['sampling'] = _save(plot_sampling(curve, setup), path('sampling'))
-    files['histogram'] = _save(plot_histogram(histograms, setup), path('histogram'))
+    files['sampling'] = _save(plot_sampling(curve, setup, run), path('sampling'))
+    files['histogram'] = _save(plot_histogram(histograms, setup, run), path('histogram'))
     report_path = os.path.join(directory, 'report.md')
     with open(report_path, 'w', encoding='utf-8') as stream:
         stream.write(_markdown(report, source or 'model', files))

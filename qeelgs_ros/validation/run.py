@@ -16,21 +16,24 @@ import math
 from typing import Callable, Optional, Tuple
 
 from . import continuous, events, halfspace, kl, optimality, sampling, stress
-from .outcome import Check, finite_or_none, SE_MULTIPLE
+from .outcome import Check, FAIL, finite_or_none, SE_MULTIPLE
 from .progress import stop_requested, Tracker
 from .request import check_paths, DEFAULT_PATHS, MAX_PATHS, prepare, ValidationSetup
 from .simulations import SimulationCache
 from ..engine.model import ModelError
 from ..simulation import Stopped
 
-__all__ = ['CHECKS', 'DEFAULT_PATHS', 'MAX_PATHS', 'QuickValidation', 'run_validation',
-           'SE_MULTIPLE', 'Stopped', 'validate_quick', 'ValidationReport']
+__all__ = ['CHECKS', 'DEFAULT_PATHS', 'FAILED', 'INCONCLUSIVE', 'MAX_PATHS', 'PASSED',
+           'QuickValidation', 'run_validation', 'SE_MULTIPLE', 'Stopped', 'validate_quick',
+           'ValidationReport']
 
 #: The check modules in the order they run.
 MODULES = (halfspace, continuous, kl, optimality, events, stress, sampling)
 #: Number -> title of the seven checks.
 CHECKS = {module.NUMBER: module.TITLE for module in MODULES}
 _BY_NUMBER = {module.NUMBER: module for module in MODULES}
+#: The outcomes of a run (:attr:`ValidationReport.status`).
+PASSED, FAILED, INCONCLUSIVE = 'passed', 'failed', 'inconclusive'
 #: Smallest share of the progress scale of a check [path-steps per path per ZOH step].
 MIN_COST = 0.01
 
@@ -43,7 +46,7 @@ class ValidationReport:
     Attributes
     ----------
     passed : bool
-        Every check passed.
+        Every check passed (False when one failed or is inconclusive).
     checks : tuple of Check
     paths : int
     seed : int
@@ -60,6 +63,19 @@ class ValidationReport:
     setup: ValidationSetup = field(repr=False, compare=False)
     data: dict = field(default_factory=dict, repr=False, compare=False)
 
+    @property
+    def status(self):
+        """Return :data:`FAILED` if a check failed, else :data:`INCONCLUSIVE` or :data:`PASSED`."""
+        if any(item.status == FAIL for item in self.checks):
+            return FAILED
+        return INCONCLUSIVE if any(item.inconclusive for item in self.checks) else PASSED
+
+    @property
+    def paths_needed(self):
+        """Return the paths that would decide every inconclusive check (None if there is none)."""
+        needed = [item.paths_needed for item in self.checks if item.paths_needed is not None]
+        return max(needed) if needed else None
+
     def check(self, name):
         """Return the check called ``name``."""
         for item in self.checks:
@@ -72,7 +88,8 @@ class ValidationReport:
         setup = self.setup
         energy = setup.energy
         return {
-            'passed': bool(self.passed),
+            'passed': bool(self.passed), 'status': self.status,
+            'paths_needed': self.paths_needed,
             'checks': [item.to_dict() for item in self.checks],
             'paths': self.paths, 'seed': self.seed,
             'p1': setup.target.p, 'q1': setup.target.q, 'p0': setup.baseline.p,

@@ -123,7 +123,7 @@ def check_stress(setup, paths=DEFAULT_PATHS, seed=0, directions=RANDOM_DIRECTION
         w /= np.linalg.norm(w)
         sub = prepare(setup.solver.with_model(model.replace(w=w)), **target, **baseline)
         estimate = _plan_estimate(sub, paths, tracker, should_stop, seed, 1, index)
-        cases.append(Case(estimate, setup.target.p, f'w{index} (E_min {sub.energy.e_min:.4g})'))
+        cases.append(Case(estimate, setup.target, f'w{index} (E_min {sub.energy.e_min:.4g})'))
     if cases:
         checks.append(aggregate('random_directions', NUMBER, cases,
                                 f'{directions} random unit w, plan simulated for each'))
@@ -139,7 +139,7 @@ def check_stress(setup, paths=DEFAULT_PATHS, seed=0, directions=RANDOM_DIRECTION
         estimate = _plan_estimate(sub, paths, tracker, should_stop, seed, key)
         note = ' (the effort weight R is dropped: M is tested)' if model.R is not None else ''
         checks.append(statistical(
-            name, NUMBER, estimate, setup.target.p,
+            name, NUMBER, estimate, setup.target,
             f'extra input column parallel to b_1 up to {epsilon:g}{note}: cond(M) = '
             f'{condition:.2e}, rank used {effort.rank} of {effort.weight.shape[0]}, '
             f'R_T^2 = {sub.energy.r2:.6g}, E_min = {sub.energy.e_min:.6g}'))
@@ -148,7 +148,7 @@ def check_stress(setup, paths=DEFAULT_PATHS, seed=0, directions=RANDOM_DIRECTION
     weak = prepare(Solver(_augmented(model, WEAK_COUPLING)), **target, **baseline)
     estimate = _plan_estimate(weak, paths, tracker, should_stop, seed, 4)
     checks.append(statistical(
-        'weak_direction', NUMBER, estimate, setup.target.p,
+        'weak_direction', NUMBER, estimate, setup.target,
         f'extra state coupled by {WEAK_COUPLING:g}: R_T^2 = {weak.energy.r2:.3e}, '
         f'E_min = {weak.energy.e_min:.4e}'))
 
@@ -182,7 +182,7 @@ def check_stress(setup, paths=DEFAULT_PATHS, seed=0, directions=RANDOM_DIRECTION
         f'(with "V_T unchanged" it would be {setup.baseline.p:.6g})'))
     estimate = _plan_estimate(sub, paths, tracker, should_stop, seed, 6)
     checks.append(statistical(
-        'random_initial_plan', NUMBER, estimate, setup.target.p,
+        'random_initial_plan', NUMBER, estimate, setup.target,
         f'X_0 ~ N(x0, P0 + V_T/2), plan from p0 = {sub.baseline.p:.6g}: '
         f'E_min = {sub.energy.e_min:.6g}'))
     return checks

@@ -11,6 +11,10 @@ import sys
 
 import pytest
 from qeelgs_ros.cli.main import main
+from qeelgs_ros.cli.validate import EXIT_CODES, format_report
+from qeelgs_ros.engine import Solver
+from qeelgs_ros.params.config import load_model
+from qeelgs_ros.validation import check_halfspace, prepare, run_validation, ValidationReport
 from support.paths import ROOT
 
 DRONE = os.path.join(ROOT, 'config', 'drone_altitude.yaml')
@@ -42,21 +46,37 @@ def test_json_output(capsys):
     code, out, _ = run(capsys, '--q1', '0.1', '--p0', '0.7', '--checks', '1,2', '--json', *SMALL)
     assert code == 0
     record = json.loads(out)
-    assert record['passed'] is True
+    assert record['passed'] is True and record['status'] == 'passed'
+    assert record['paths_needed'] is None
     assert record['p1'] == pytest.approx(0.9)
     assert record['paths'] == 20000 and record['seed'] == 1
     assert len(record['checks']) == 5
     for check in record['checks']:
         assert {'name', 'passed', 'value', 'expected', 'se', 'number', 'detail'} <= set(check)
         assert check['se'] is not None  # checks 1 and 2 are statistical
+        assert check['status'] == 'pass' and check['paths_needed'] is None
+
+
+def test_a_tail_target_with_too_few_paths_is_inconclusive_exit_3(capsys):
+    """A target in the far tail cannot be decided with 2000 paths: inconclusive, not FAIL."""
+    code, out, _ = run(capsys, '--q1', '1e-7', '--checks', '1', '--paths', '2000')
+    assert code == 3
+    assert 'INCONCLUSIVE' in out and 'too few paths' in out and 'FAIL' not in out
+    last = out.splitlines()[-1]
+    assert last.startswith('INCONCLUSIVE') and '--paths 100000000' in last
 
 
 def test_a_failing_check_exits_1(capsys):
-    """A target in the far tail cannot be tested with 2000 paths: check 1 fails, and says why."""
-    code, out, _ = run(capsys, '--q1', '1e-7', '--checks', '1', '--paths', '2000')
-    assert code == 1
-    assert 'FAIL' in out and 'too few paths' in out
-    assert out.splitlines()[-1].startswith('FAILED')
+    """A deliberately wrong plan fails check 1: the run is FAILED and its exit code 1."""
+    setup = prepare(Solver(load_model(DRONE)), p1=0.9, p0=0.7)
+    plan = setup.solver.plan(**setup.probabilities)
+    checks = tuple(check_halfspace(setup, 20_000, seed=0, inputs=0.8 * plan.u))
+    report = ValidationReport(passed=False, checks=checks, paths=20_000, seed=0, setup=setup)
+    assert EXIT_CODES[report.status] == 1
+    lines = format_report(report, DRONE)
+    assert any(line.rstrip().endswith('FAIL') for line in lines)
+    assert lines[-1].startswith('FAILED')
+    assert EXIT_CODES[run_validation(setup.solver, p1=0.9, paths=2000, checks=(7,)).status] == 0
 
 
 @pytest.mark.parametrize('args, needle', [

@@ -3,11 +3,12 @@
 import math
 
 import pytest
-from qeelgs_ros.engine import Solver
+from qeelgs_ros.engine import Model, Solver
 from qeelgs_ros.params.config import load_model
 from qeelgs_ros.validation import prepare
 from qeelgs_ros.validation.halfspace import check_halfspace
-from validation_cases import assert_all_pass, names, PATHS
+from qeelgs_ros.validation.outcome import MIN_EVENTS
+from validation_cases import assert_all_pass, DRONE, names, PATHS
 
 
 def test_check_1_halfspace(setup):
@@ -33,3 +34,15 @@ def test_random_initial_state_model():
     model = load_model('config/planar_base.yaml')
     setup = prepare(Solver(model), p1=0.95)
     assert_all_pass(check_halfspace(setup, PATHS, seed=4))
+
+
+def test_check_1_is_inconclusive_for_a_tail_target_with_too_few_paths():
+    """q1 = 1e-7 at 2000 paths: no event is expected, so nothing is decided; 1e8 paths would."""
+    setup = prepare(Solver(Model.create(**DRONE)), q1=1e-7, p0=0.5)
+    checks = names(check_halfspace(setup, 2000, seed=0))
+    for name in ('halfspace_plan', 'halfspace_discrete_plan', 'halfspace_quantile_gap'):
+        assert checks[name].status == 'inconclusive' and not checks[name].passed, name
+        assert checks[name].paths_needed == pytest.approx(MIN_EVENTS / 1e-7, rel=1e-6), name
+        assert f'--paths {checks[name].paths_needed}' in checks[name].detail
+    # p0 = 0.5 is decided at 2000 paths.
+    assert checks['halfspace_no_control'].status == 'pass'

@@ -4,8 +4,9 @@ import json
 
 import pytest
 from qeelgs_ros.engine import Model, ModelError, Solver
-from qeelgs_ros.validation import (check_continuous, check_halfspace, check_kl, prepare,
-                                   run_validation, SimulationCache, Stopped, validate_quick)
+from qeelgs_ros.validation import (check_continuous, check_halfspace, check_kl, FAILED,
+                                   INCONCLUSIVE, PASSED, prepare, run_validation,
+                                   SimulationCache, Stopped, validate_quick, ValidationReport)
 from validation_cases import assert_all_pass, DRONE, PATHS, REFERENCE
 
 
@@ -87,3 +88,24 @@ def test_cancel_between_chunks():
                        progress=lambda *a: seen.append(a), should_stop=should_stop)
     assert info.value.checks == ()
     assert info.value.partial is not None and not info.value.partial.complete
+
+
+def test_run_status_passed_failed_or_inconclusive():
+    """A tail target with too few paths makes the run inconclusive, not failed."""
+    solver = Solver(Model.create(**DRONE))
+    tail = run_validation(solver, q1=1e-7, p0=0.5, paths=2000, seed=0, checks=(1, 7))
+    assert tail.status == INCONCLUSIVE and not tail.passed
+    assert tail.paths_needed == max(c.paths_needed for c in tail.checks if c.inconclusive)
+    assert tail.paths_needed == pytest.approx(1e8, rel=1e-6)
+    record = json.loads(json.dumps(tail.to_dict(), allow_nan=False))
+    assert record['status'] == 'inconclusive' and record['paths_needed'] == tail.paths_needed
+    assert {item['status'] for item in record['checks']} == {'pass', 'inconclusive'}
+    decided = run_validation(solver, p1=0.9, p0=0.7, paths=5000, seed=5, checks=(1,))
+    assert decided.status == PASSED and decided.paths_needed is None
+    # A wrong plan fails check 1; failure outranks an inconclusive check in the same run.
+    setup = prepare(solver, p1=0.9, p0=0.7)
+    plan = setup.solver.plan(**setup.probabilities)
+    wrong = check_halfspace(setup, PATHS, seed=0, inputs=0.8 * plan.u)
+    mixed = ValidationReport(passed=False, checks=tuple(wrong) + tail.checks, paths=PATHS,
+                             seed=0, setup=setup)
+    assert mixed.status == FAILED
