@@ -7,6 +7,7 @@ coordinates, each with baseline p0: the least energy reaching p1 is found
 lower bound, and the inputs that realize it are simulated.
 """
 
+from dataclasses import dataclass
 import math
 
 import numpy as np
@@ -20,8 +21,8 @@ from .request import check_paths, DEFAULT_PATHS, seed_sequence
 from .simulations import costates, simulate_inputs
 from .. import simulation
 
-__all__ = ['ball_energy', 'check_events', 'cost', 'INTERVAL_LENGTHS', 'interval_energies',
-           'NUMBER', 'run', 'SEED_KEY', 'TITLE']
+__all__ = ['ball_energy', 'BallEvent', 'check_events', 'cost', 'INTERVAL_LENGTHS',
+           'interval_energies', 'IntervalEvent', 'NUMBER', 'run', 'SEED_KEY', 'TITLE']
 
 NUMBER = 5
 TITLE = 'interval and ball events (Lemma 1)'
@@ -35,6 +36,73 @@ INTERVAL_LENGTHS = (1.1, 1.5, 3.0)
 def cost(setup, chosen, fine_steps):
     """Path-steps per path this check simulates."""
     return (len(INTERVAL_LENGTHS) + 1) * setup.steps
+
+
+@dataclass(frozen=True)
+class IntervalEvent:
+    """
+    An interval event ``{lower <= w^T X_T <= upper}`` (or its complement) and its energy.
+
+    Attributes
+    ----------
+    length : float
+        Length in standard deviations of ``w^T X_T``.
+    lower, upper : float
+        Ends, in units of ``w^T X_T``.
+    shift : float
+        Standardized mean shift d that reaches p1.
+    energy : float
+        ``d^2 / (2 R_T^2)``.
+    margin : float
+        ``energy - E_min`` (Lemma 1: never negative).
+    complement : bool
+        The event is the outside of the interval (p1 < p0).
+
+    """
+
+    length: float
+    lower: float
+    upper: float
+    shift: float
+    energy: float
+    margin: float
+    complement: bool
+
+
+@dataclass(frozen=True)
+class BallEvent:
+    """
+    A ball ``{|F^-1 (X_T - center)| <= radius}`` (or its complement) and its least energy.
+
+    Attributes
+    ----------
+    center : ndarray, shape (n,)
+        In state units.
+    factor : ndarray, shape (n, n)
+        Lower Cholesky factor F of the terminal covariance.
+    radius : float
+        In whitened units.
+    shift : ndarray, shape (n,)
+        Terminal mean shift mu of the least-energy input [state units].
+    energy : float
+        ``|nu|^2 / 2`` of that input.
+    bound : float
+        ``gap^2 / (2 max_w R^2)``, the Borell-Sudakov-Tsirelson bound.
+    r2_max : float
+        ``max_w R_T^2(w)``.
+    complement : bool
+        The event is the outside of the ball (p1 < p0).
+
+    """
+
+    center: np.ndarray
+    factor: np.ndarray
+    radius: float
+    shift: np.ndarray
+    energy: float
+    bound: float
+    r2_max: float
+    complement: bool
 
 
 def _increasing_pair(setup):
@@ -57,9 +125,7 @@ def interval_energies(setup, lengths=INTERVAL_LENGTHS):
 
     Returns
     -------
-    list of dict
-        ``length``, ``lower``, ``upper`` (in units of ``w^T X_T``), ``shift`` d,
-        ``energy``, ``margin`` (energy minus the halfspace ``E_min``), ``complement``.
+    list of IntervalEvent
 
     """
     low_p, high_p, sign = _increasing_pair(setup)
@@ -76,9 +142,9 @@ def interval_energies(setup, lengths=INTERVAL_LENGTHS):
             if high_p > low_p else 0.0
         lo, hi = (start, start + length) if sign > 0 else (-start - length, -start)
         energy = 0.5 * d * d / r2 if r2 > 0 else math.inf
-        intervals.append({'length': length, 'lower': setup.mean0 + setup.sd * lo,
-                          'upper': setup.mean0 + setup.sd * hi, 'shift': d, 'energy': energy,
-                          'margin': energy - setup.energy.e_min, 'complement': sign < 0})
+        intervals.append(IntervalEvent(
+            length=length, lower=setup.mean0 + setup.sd * lo, upper=setup.mean0 + setup.sd * hi,
+            shift=d, energy=energy, margin=energy - setup.energy.e_min, complement=sign < 0))
     return intervals
 
 
@@ -101,10 +167,8 @@ def ball_energy(setup):
 
     Returns
     -------
-    dict or None
-        ``center``, ``factor``, ``radius``, ``shift`` (mu, state units), ``energy``,
-        ``bound`` (``gap^2 / (2 max_w R^2)``, the Borell-Sudakov-Tsirelson bound),
-        ``r2_max``, ``complement``; None when no such ball is reachable.
+    BallEvent or None
+        None when no such ball is reachable.
 
     """
     # Imported here: scipy.stats is slow to import and only this check needs it.
@@ -153,9 +217,9 @@ def ball_energy(setup):
         if residual2(0.0) > target2 else 0.0
     nu = -right_t[:rank].T @ (eta * singular[:rank] * along / (1.0 + eta * s2))
     shift = root @ nu
-    return {'center': grams.transition @ model.x0 + factor @ center, 'factor': factor,
-            'radius': math.sqrt(radius2), 'shift': shift, 'energy': 0.5 * float(nu @ nu),
-            'bound': bound, 'r2_max': r2_max, 'complement': sign < 0}
+    return BallEvent(center=grams.transition @ model.x0 + factor @ center, factor=factor,
+                     radius=math.sqrt(radius2), shift=shift, energy=0.5 * float(nu @ nu),
+                     bound=bound, r2_max=r2_max, complement=sign < 0)
 
 
 def _inputs_for_shift(setup, shift):
@@ -191,8 +255,8 @@ def check_events(setup, paths=DEFAULT_PATHS, seed=0, progress=None, should_stop=
     tracker = Tracker(progress, (len(INTERVAL_LENGTHS) + 1) * paths * setup.steps)
     intervals = interval_energies(setup)
     e_min = setup.energy.e_min
-    margin = min(item['margin'] for item in intervals)
-    text = ', '.join(f'L = {item["length"]:.3g} sd: dE = {item["margin"]:.3e}'
+    margin = min(item.margin for item in intervals)
+    text = ', '.join(f'L = {item.length:.3g} sd: dE = {item.margin:.3e}'
                      for item in intervals)
     checks = [Check('interval_energy', bool(margin >= -ENERGY_RTOL * e_min), margin, 0.0,
                     detail=f'energy of interval events minus E_min (3 lengths): {text}; found '
@@ -201,12 +265,12 @@ def check_events(setup, paths=DEFAULT_PATHS, seed=0, progress=None, should_stop=
     cases = []
     for index, item in enumerate(intervals):
         gap = abs(setup.energy.z_gap)
-        inputs = plan.u * (item['shift'] / gap) if gap > 0 else plan.u
-        statistic = simulation.interval(model.w, item['lower'], item['upper'],
-                                        complement=item['complement'])
+        inputs = plan.u * (item.shift / gap) if gap > 0 else plan.u
+        statistic = simulation.interval(model.w, item.lower, item.upper,
+                                        complement=item.complement)
         result = simulate_inputs(setup, inputs, paths, seed_sequence(seed, SEED_KEY, index),
                                  tracker, should_stop, statistics={'event': statistic})
-        cases.append(Case(result['event'], setup.target, f'L = {item["length"]:.3g} sd'))
+        cases.append(Case(result['event'], setup.target, f'L = {item.length:.3g} sd'))
     checks.append(aggregate('interval_probability', NUMBER, cases,
                             f'P(interval event) under the input found for it, {paths} paths'))
 
@@ -215,17 +279,17 @@ def check_events(setup, paths=DEFAULT_PATHS, seed=0, progress=None, should_stop=
         checks.append(Check('ball_energy', True, math.nan, math.nan, number=NUMBER, relation='>=',
                             detail='not applicable: no ball with this p0 reaches p1'))
         return checks
-    ball_margin = ball['energy'] - ball['bound']
+    ball_margin = ball.energy - ball.bound
     checks.append(Check(
-        'ball_energy', bool(ball_margin >= -ENERGY_RTOL * max(ball['bound'], 1e-300)),
+        'ball_energy', bool(ball_margin >= -ENERGY_RTOL * max(ball.bound, 1e-300)),
         ball_margin, 0.0, number=NUMBER, relation='>=',
-        detail=(f'ball (whitened radius {ball["radius"]:.4g}) needs E = {ball["energy"]:.8g}; '
-                f'bound gap^2 / (2 max_w R^2) = {ball["bound"]:.8g} with max_w R^2 = '
-                f'{ball["r2_max"]:.6g}; the halfspace value for this w, E_min = {e_min:.8g}, '
-                f'is {"also" if ball["energy"] >= e_min else "not"} below it')))
-    inputs = _inputs_for_shift(setup, ball['shift'])
-    statistic = simulation.ellipsoid(ball['center'], ball['factor'], ball['radius'],
-                                     complement=ball['complement'])
+        detail=(f'ball (whitened radius {ball.radius:.4g}) needs E = {ball.energy:.8g}; '
+                f'bound gap^2 / (2 max_w R^2) = {ball.bound:.8g} with max_w R^2 = '
+                f'{ball.r2_max:.6g}; the halfspace value for this w, E_min = {e_min:.8g}, '
+                f'is {"also" if ball.energy >= e_min else "not"} below it')))
+    inputs = _inputs_for_shift(setup, ball.shift)
+    statistic = simulation.ellipsoid(ball.center, ball.factor, ball.radius,
+                                     complement=ball.complement)
     result = simulate_inputs(setup, inputs, paths, seed_sequence(seed, SEED_KEY, BALL_KEY),
                              tracker, should_stop, statistics={'event': statistic})
     checks.append(statistical('ball_probability', NUMBER, result['event'], setup.target,
