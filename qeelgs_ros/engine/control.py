@@ -15,7 +15,11 @@ import math
 import numpy as np
 import scipy.linalg
 
-from .model import ModelError, numbers
+from .errors import ModelError
+from .inputs import numbers
+
+__all__ = ['adjoint_sequence', 'ContinuousControl', 'effort_factor', 'EffortFactor',
+           'M_RANK_RTOL', 'zoh_sequence']
 
 #: Relative eigenvalue tolerance of M (so ``sqrt`` of it on the singular values of
 #: ``Sigma^{-1/2} B``) below which a direction of the input counts as free of effect.
@@ -182,45 +186,6 @@ class ContinuousControl:
             costates = np.stack([scipy.linalg.expm(self.A.T * (self.horizon - t)) @ self.w
                                  for t in times])
         return self.beta * costates @ self.gain.T
-
-
-@dataclass(frozen=True)
-class ZohPlan:
-    """
-    An optimal piecewise-constant input sequence for one energy metric.
-
-    Attributes
-    ----------
-    mode : str
-        'zoh' or 'discrete'.
-    sample_time : float
-        dt [s]; row k of ``u`` holds on ``[k dt, (k + 1) dt)``.
-    u : ndarray, shape (steps, m)
-    energy : float
-        The sequence's energy in its own metric, summed from ``u``.
-    e_min : float
-        The closed-form minimum of that metric.
-    shift : float
-        Terminal mean shift ``sum_k g_k^T B_d U_k``, summed from ``u``.
-
-    """
-
-    mode: str
-    sample_time: float
-    u: np.ndarray
-    energy: float
-    e_min: float
-    shift: float
-
-    @property
-    def steps(self):
-        """Return the number of samples N."""
-        return self.u.shape[0]
-
-    @property
-    def input_dim(self):
-        """Return the input dimension m."""
-        return self.u.shape[1]
 
 
 def zoh_sequence(A_d, B_d, gain, weight, w, shift, w_gram_w, steps):

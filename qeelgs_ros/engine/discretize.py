@@ -17,6 +17,8 @@ import scipy.linalg
 
 from .gramians import gramian
 
+__all__ = ['Discretization', 'discretize_zoh']
+
 
 @dataclass(frozen=True)
 class Discretization:
@@ -34,12 +36,8 @@ def discretize_zoh(A, B, Sigma, sample_time):
 
     Parameters
     ----------
-    A : ndarray, shape (n, n)
-        Drift matrix [1/s].
-    B : ndarray, shape (n, m)
-        Input matrix.
-    Sigma : ndarray, shape (n, n)
-        Diffusion covariance rate.
+    A, B, Sigma : ndarray, shapes (n, n), (n, m), (n, n)
+        The plant's drift [1/s], input matrix and diffusion covariance rate.
     sample_time : float
         dt > 0 [s].
 

@@ -14,7 +14,11 @@ from typing import NamedTuple
 
 from scipy.special import ndtr, ndtri
 
-from .model import as_scalar, ModelError, probability
+from .errors import ModelError
+from .inputs import as_scalar, probability
+
+__all__ = ['min_energy', 'Probability', 'quantile_gap', 'quantile_reach', 'resolve',
+           'SMALL_GAP']
 
 #: Quantile gaps below this are recomputed from the probability difference.
 SMALL_GAP = 0.05

@@ -21,6 +21,9 @@ import scipy.linalg
 
 from .threads import blas_threads_for
 
+__all__ = ['BASE_NORM', 'discrete_gramian', 'discrete_gramians', 'doublings', 'gramian',
+           'gramians']
+
 #: Largest ``||A||_1 * tau`` on the Van Loan base interval before doubling.
 BASE_NORM = 0.5
 

@@ -1,19 +1,31 @@
 """Plain result records returned by the solver; no ROS types, no formatting."""
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field, fields
 import math
 from typing import List, Optional
 
 import numpy as np
 
+__all__ = ['DirectionStatistics', 'EnergyResult', 'json_safe', 'PlanResult',
+           'ProbabilityResult', 'Record', 'SnrResult']
 
-def _plain(value):
+
+def json_safe(value):
+    """
+    Return ``value`` as plain JSON-safe Python values.
+
+    Arrays and numpy scalars become lists and floats, dicts, lists and tuples
+    are converted item by item, and non-finite floats become None (strict JSON
+    has no inf or NaN).
+    """
+    if isinstance(value, dict):
+        return {key: json_safe(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(item) for item in value]
+    if hasattr(value, 'tolist'):
+        return json_safe(value.tolist())
     if isinstance(value, float) and not math.isfinite(value):
         return None
-    if isinstance(value, (list, tuple)):
-        return [_plain(x) for x in value]
-    if hasattr(value, 'tolist'):
-        return _plain(value.tolist())
     return value
 
 
@@ -22,24 +34,34 @@ class Record:
 
     def to_dict(self):
         """Return the fields as a dict of plain Python values; non-finite numbers become None."""
-        return {key: _plain(value) for key, value in asdict(self).items()}
+        return {item.name: json_safe(getattr(self, item.name)) for item in fields(self)}
 
 
 @dataclass(frozen=True)
-class SnrResult(Record):
+class DirectionStatistics(Record):
     """
-    Controllability-to-noise ratio ``R_T^2 = w^T W_c w / w^T V w`` of one direction.
+    The statistics of one direction w on one horizon that every answer about it starts with.
 
-    ``w_v_w`` is the full terminal variance of ``w^T X_T`` (``V_T`` plus
-    ``Psi P0 Psi^T`` for a random initial state).  With a sample time the
-    ``*_zoh`` and ``*_discrete`` ratios of the sampled metrics are given too.
+    ``r2 = w_wc_w / w_v_w``; ``w_v_w`` is the full terminal variance of
+    ``w^T X_T`` (``V_T`` plus ``Psi P0 Psi^T`` for a random initial state).
     """
 
     r2: float
     w_wc_w: float
     w_v_w: float
-    reachable: bool
     horizon: float
+
+
+@dataclass(frozen=True)
+class SnrResult(DirectionStatistics):
+    """
+    Controllability-to-noise ratio ``R_T^2 = w^T W_c w / w^T V w`` of one direction.
+
+    With a sample time the ``*_zoh`` and ``*_discrete`` ratios of the sampled
+    metrics are given too; ``reason`` says why a direction is not reachable.
+    """
+
+    reachable: bool
     sample_time: Optional[float] = None
     r2_zoh: Optional[float] = None
     r2_discrete: Optional[float] = None
@@ -47,7 +69,7 @@ class SnrResult(Record):
 
 
 @dataclass(frozen=True)
-class EnergyResult(Record):
+class EnergyResult(DirectionStatistics):
     """
     Minimal energy that moves ``P(w^T X_T >= threshold)`` from p0 to p1.
 
@@ -59,7 +81,6 @@ class EnergyResult(Record):
 
     feasible: bool
     e_min: float
-    r2: float
     p0: float
     q0: float
     p1: float
@@ -67,9 +88,6 @@ class EnergyResult(Record):
     z_gap: float
     beta: float
     shift: float
-    w_wc_w: float
-    w_v_w: float
-    horizon: float
     sample_time: Optional[float] = None
     steps: Optional[int] = None
     e_min_zoh: Optional[float] = None

@@ -5,22 +5,26 @@ Every answer of the command line and of the ROS node comes from a
 :class:`Solver` method, so offline and online numbers are the same.
 """
 
-from collections import OrderedDict
 from dataclasses import dataclass
 import math
-import threading
 from typing import Optional
 
 import numpy as np
 
-from .control import ContinuousControl, effort_factor, EffortFactor, zoh_sequence
-from .discretize import Discretization, discretize_zoh
+# GramianCache and its records are re-exported: callers import them from this module too.
+from .cache import (GramianCache, HorizonGramians, MAX_NORM_HORIZON,  # noqa: F401
+                    SampledGramians)
+from .control import ContinuousControl, zoh_sequence
 from .equality import min_energy, Probability, quantile_gap, quantile_reach, resolve
-from .gramians import discrete_gramians, doublings, gramians
-from .model import (as_scalar, is_empty, Model, ModelError, request_direction,
-                    request_horizon, request_sample_time, steps_for)
+from .errors import ModelError
+from .inputs import as_count, as_scalar, is_empty
+from .model import (MAX_STEPS, Model, request_direction, request_horizon, request_sample_time,
+                    steps_for)
 from .results import EnergyResult, PlanResult, ProbabilityResult, SnrResult
 from .threads import blas_threads_for
+
+__all__ = ['ACCURACY_RTOL', 'DEFAULT_MAX_PLAN_STEPS', 'GramianCache', 'MODES', 'resolution',
+           'Solver', 'solver_for']
 
 #: A computed ``w^T G w`` is trusted when its estimated relative error
 #: ``(k + 1) eps lambda_max(G) |w|^2 / w^T G w`` (k doublings) is at most this.
@@ -28,48 +32,10 @@ from .threads import blas_threads_for
 #: a terminal variance ``w^T V_T w`` that is not resolved is refused.
 ACCURACY_RTOL = 1e-6
 _EPS = float(np.finfo(float).eps)
-#: Largest ``||A||_1 * T`` accepted (about 40 doublings; beyond, the horizon is meaningless).
-MAX_NORM_HORIZON = 1e12
 #: Plan modes: the energy metric the ZOH sequence minimizes.
 MODES = ('zoh', 'discrete')
-
-
-@dataclass(frozen=True)
-class HorizonGramians:
-    """Continuous quantities on ``[0, T]``: ``e^{A T}``, ``V_T``, ``W_c``, ``lambda_max(W_c)``."""
-
-    horizon: float
-    transition: np.ndarray
-    V: np.ndarray
-    W: np.ndarray
-    V_max: float
-    W_max: float
-    doublings: int
-
-
-@dataclass(frozen=True)
-class SampledGramians:
-    """
-    Sampled-data quantities for (T, dt): the chain, both metrics' Gramians and gains.
-
-    ``W_zoh`` belongs to the continuous energy of ZOH inputs (``Q = B_d M^+ B_d^T / dt``),
-    ``W_discrete`` to the chain's KL (``Q = B_d M_d^+ B_d^T``); ``V_N`` equals ``V_T``.
-    """
-
-    steps: int
-    chain: Discretization
-    chain_effort: EffortFactor
-    gain_zoh: np.ndarray
-    V_N: np.ndarray
-    W_zoh: np.ndarray
-    W_discrete: np.ndarray
-    W_zoh_max: float
-    W_discrete_max: float
-    doublings: int
-
-
-def _largest_eigenvalue(matrix):
-    return float(np.linalg.eigvalsh(matrix)[-1]) if matrix.size else 0.0
+#: Default of the largest number of steps a plan may have (the node's ``max_plan_steps``).
+DEFAULT_MAX_PLAN_STEPS = 1_000_000
 
 
 def resolution(value, largest, w, doublings):
@@ -83,104 +49,6 @@ def resolution(value, largest, w, doublings):
     if not value > 0.0:
         return math.inf
     return (doublings + 1) * _EPS * largest * float(w @ w) / value
-
-
-class GramianCache:
-    """
-    Gramians of one plant (A, B, Sigma, R), computed once per horizon and sample time.
-
-    Thread-safe; keeps the ``size`` most recently used entries of each kind.
-    """
-
-    def __init__(self, model, size=32):
-        self.plant = model
-        self.A = model.A
-        self.B = model.B
-        self.Sigma = model.Sigma
-        self.effort = effort_factor(model.B, model.Sigma, model.R)
-        self._size = size
-        self._lock = threading.Lock()
-        self._horizons = OrderedDict()
-        self._sampled = OrderedDict()
-
-    def _lookup(self, table, key, build):
-        with self._lock:
-            entry = table.get(key)
-            if entry is None:
-                with blas_threads_for(self.A.shape[0]):
-                    entry = build()
-                table[key] = entry
-                if len(table) > self._size:
-                    table.popitem(last=False)
-            else:
-                table.move_to_end(key)
-            return entry
-
-    def horizon(self, horizon):
-        """:class:`HorizonGramians` for T (computed on first use)."""
-        return self._lookup(self._horizons, horizon, lambda: self._build_horizon(horizon))
-
-    def sampled(self, horizon, sample_time):
-        """:class:`SampledGramians` for (T, dt) (computed on first use)."""
-        return self._lookup(self._sampled, (horizon, sample_time),
-                            lambda: self._build_sampled(horizon, sample_time))
-
-    def _check_span(self, span):
-        norm = float(np.abs(self.A).sum(axis=0).max())
-        with np.errstate(over='ignore'):
-            product = norm * span
-        if not product <= MAX_NORM_HORIZON:
-            # The configured horizon is fixed by the plant's file; a requested one by the caller.
-            field = 'system.A' if span == self.plant.horizon else 'horizon'
-            raise ModelError(field, f'||A||_1 * T = {product:.3g} exceeds {MAX_NORM_HORIZON:g} '
-                             f'(T = {span!r}); rescale time or shorten the horizon')
-
-    def _build_horizon(self, horizon):
-        self._check_span(horizon)
-        with np.errstate(over='ignore', invalid='ignore', under='ignore'):
-            transition, (V, W) = gramians(self.A, [self.Sigma, self.effort.gram_weight], horizon)
-        if not np.isfinite(transition).all():
-            raise ModelError('horizon', f'e^(A T) exceeds the floating-point range for '
-                             f'T = {horizon!r}; shorten the horizon')
-        if not (np.isfinite(V).all() and np.isfinite(W).all()):
-            if float(np.abs(transition).max()) > 1e10:
-                raise ModelError('horizon', f'the Gramians on [0, {horizon!r}] exceed the '
-                                 'floating-point range (growing modes of A); shorten the horizon')
-            raise ModelError('system.Sigma', f'the Gramians on [0, {horizon!r}] exceed the '
-                             'floating-point range (Sigma or B M^+ B^T is too large)')
-        V_max = _largest_eigenvalue(V)
-        if not V_max >= np.finfo(float).tiny:
-            raise ModelError('horizon', f'{horizon!r} is too short: the terminal covariance '
-                             'V_T underflows')
-        return HorizonGramians(horizon=horizon, transition=transition, V=V, W=W,
-                               V_max=V_max, W_max=_largest_eigenvalue(W),
-                               doublings=doublings(self.A, horizon))
-
-    def _build_sampled(self, horizon, sample_time):
-        steps = steps_for(horizon, sample_time)
-        self._check_span(horizon)
-        with np.errstate(over='ignore', invalid='ignore', under='ignore'):
-            # N dt equals T to 1e-9 only: the chain uses dt = T / N, so that V_N is V_T.
-            return self._sampled_gramians(horizon / steps, steps)
-
-    def _sampled_gramians(self, sample_time, steps):
-        chain = discretize_zoh(self.A, self.B, self.Sigma, sample_time)
-        if not all(np.isfinite(x).all() for x in (chain.A_d, chain.B_d, chain.Sigma_d)):
-            raise ModelError('sample_time', 'the ZOH discretization exceeds the floating-point '
-                             'range')
-        chain_effort = effort_factor(chain.B_d, chain.Sigma_d, field='sample_time (Sigma_d)')
-        gain_zoh = self.effort.pinv @ chain.B_d.T / sample_time
-        q_zoh = chain.B_d @ gain_zoh
-        _, (V_N, W_zoh, W_discrete) = discrete_gramians(
-            chain.A_d, [chain.Sigma_d, 0.5 * (q_zoh + q_zoh.T), chain_effort.gram_weight], steps)
-        if not all(np.isfinite(x).all() for x in (V_N, W_zoh, W_discrete)):
-            raise ModelError('sample_time', 'the sampled Gramians overflow')
-        return SampledGramians(steps=steps, chain=chain, chain_effort=chain_effort,
-                               gain_zoh=gain_zoh,
-                               V_N=V_N, W_zoh=W_zoh, W_discrete=W_discrete,
-                               W_zoh_max=_largest_eigenvalue(W_zoh),
-                               W_discrete_max=_largest_eigenvalue(W_discrete),
-                               doublings=doublings(self.A, sample_time) + 2 * steps.bit_length())
 
 
 @dataclass(frozen=True)
@@ -243,20 +111,37 @@ class Solver:
     model : Model
     cache : GramianCache, optional
         Reused when the plant is the same (a new x0, w or threshold costs nothing).
+    max_plan_steps : int, optional
+        Largest number of ZOH steps :meth:`plan` computes (default
+        :data:`DEFAULT_MAX_PLAN_STEPS`); the command line and the node pass
+        their ``max_plan_steps`` here, so both refuse the same plans.
+
+    Raises
+    ------
+    ModelError
+        When ``max_plan_steps`` is not an integer from 1 to ``MAX_STEPS``.
 
     """
 
-    def __init__(self, model, cache=None):
+    def __init__(self, model, cache=None, max_plan_steps=None):
         if cache is None or not model.same_plant(cache.plant):
             cache = GramianCache(model)
         self.model = model
         self.cache = cache
+        self.max_plan_steps = DEFAULT_MAX_PLAN_STEPS if max_plan_steps is None else as_count(
+            'max_plan_steps', max_plan_steps, largest=MAX_STEPS)
         # The model is immutable: the statistics of its own w and horizon are kept.
         self._defaults = {}
 
     def with_model(self, model):
         """Return a solver for ``model``, keeping these Gramians when the plant is unchanged."""
-        return Solver(model, self.cache)
+        return Solver(model, self.cache, self.max_plan_steps)
+
+    def with_max_plan_steps(self, max_plan_steps):
+        """Return a solver for the same model and Gramians with another plan step limit."""
+        solver = Solver(self.model, self.cache, max_plan_steps)
+        solver._defaults = self._defaults
+        return solver
 
     def warm(self):
         """Compute the configured horizon's (and sample time's) Gramians now; return self."""
@@ -494,7 +379,10 @@ class Solver:
         terminal = self._terminal(w, horizon)
         field = 'horizon' if sample_time in (None, 0.0) and horizon not in (None, 0.0) else (
             'sample_time')
-        steps_for(terminal.horizon, dt, field)
+        steps = steps_for(terminal.horizon, dt, field)
+        if steps > self.max_plan_steps:
+            raise ModelError(field, f'the plan would have {steps} steps, more than '
+                             f'max_plan_steps = {self.max_plan_steps}')
         sampled = self._sampled(terminal.horizon, dt, field=field)
         chain = sampled.chain
         base = self._baseline(terminal, p0, q0)
@@ -528,7 +416,13 @@ class Solver:
                           w=terminal.w.tolist(), threshold=self.model.threshold)
 
 
-def solver_for(model: Model, previous: Optional[Solver] = None):
-    """Return a warmed solver for ``model``, reusing ``previous``'s Gramians for the same plant."""
-    solver = previous.with_model(model) if previous is not None else Solver(model)
-    return solver.warm()
+def solver_for(model: Model, previous: Optional[Solver] = None, max_plan_steps=None):
+    """
+    Return a warmed solver for ``model``, reusing ``previous``'s Gramians for the same plant.
+
+    ``max_plan_steps`` defaults to ``previous``'s limit (or :data:`DEFAULT_MAX_PLAN_STEPS`).
+    """
+    if max_plan_steps is None and previous is not None:
+        max_plan_steps = previous.max_plan_steps
+    cache = previous.cache if previous is not None else None
+    return Solver(model, cache, max_plan_steps).warm()

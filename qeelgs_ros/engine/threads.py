@@ -29,6 +29,8 @@ try:
 except ImportError:  # pragma: no cover - threadpoolctl is a declared dependency
     ThreadpoolController = None
 
+__all__ = ['blas_threads_for', 'SINGLE_THREAD_MAX_DIM', 'use_single_blas_thread']
+
 #: Largest state dimension whose kernels run with a single BLAS thread.
 SINGLE_THREAD_MAX_DIM = 1000
 

@@ -18,6 +18,7 @@ from qeelgs_ros.engine import control, discretize, equality, gramians, Model, So
 import scipy.integrate
 import scipy.linalg
 from scipy.special import ndtr, ndtri
+import support.reference as mpr
 
 SETTINGS = settings(max_examples=60, deadline=None, database=None,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.filter_too_much])
@@ -486,22 +487,11 @@ def test_both_given_uses_the_precise_tail(log_tail, upper):
     assert both.z_gap == approx(exact, rel=1e-12)
 
 
-def _mp_lower_quantile(tail):
-    """``Phi^-1(tail)`` for ``tail <= 1/2`` in 50-digit arithmetic, relative to ``log Phi``."""
-    with mpmath.workdps(50):
-        target = mpmath.log(mpmath.mpf(tail))
-        guess = mpmath.mpf(float(ndtri(float(tail))))
-        return mpmath.findroot(lambda z: mpmath.log(mpmath.ncdf(z)) - target, guess)
-
-
 def _mp_quantile(prob):
-    """``Phi^-1`` of the exactly given representation (p or q) of a Probability."""
-    with mpmath.workdps(50):
-        if prob.exact == 'q':
-            q = mpmath.mpf(prob.q)
-            return -_mp_lower_quantile(q) if q <= 0.5 else _mp_lower_quantile(1 - q)
-        p = mpmath.mpf(prob.p)
-        return _mp_lower_quantile(p) if p <= 0.5 else -_mp_lower_quantile(1 - p)
+    """``Phi^-1`` of the exactly given representation (p or q) of a Probability, 50 digits."""
+    if prob.exact == 'q':
+        return mpr.quantile(q=prob.q)
+    return mpr.quantile(p=prob.p)
 
 
 def _represent(value, kind):

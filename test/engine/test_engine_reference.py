@@ -1,7 +1,7 @@
 """
-The engine against an independent 50-digit mpmath reference (``test/mp_reference.py``).
+The engine against an independent 50-digit mpmath reference (``test/support/reference.py``).
 
-Every expected value is computed by ``mp_reference`` from the very floats the
+Every expected value is computed by ``support.reference`` from the very floats the
 engine was given (``mp.mpf`` of a double is exact), with other algorithms than
 the engine's.  Errors are relative: ``||X - X_ref||_F / ||X_ref||_F`` for
 matrices, together with the quadratic forms ``w^T G w`` of the tested

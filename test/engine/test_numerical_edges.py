@@ -1,7 +1,7 @@
 """
 Numerical edge cases of the engine, each checked against an independent computation.
 
-Classes (hardening item 4): stiff plants (||A||_1 T up to 1e4, normal and
+Classes: stiff plants (||A||_1 T up to 1e4, normal and
 non-normal), unstable plants (eigenvalues up to +2, T up to 10, and plants so
 unstable that the Gramians or e^{AT} overflow), a singular effort weight
 (M of rank 1 and 2 with m = 3), ill-conditioned Sigma (condition number 1e10,
@@ -13,25 +13,23 @@ tiny sample times (N = 10^6).
 No reference below uses the engine's route (Van Loan on a base interval,
 then doubling; binary doubling of discrete sums; the whitened SVD of B):
 
-* :func:`mp_gramian` -- 50-digit mpmath: ``e^{AT}`` by mpmath's own expm and
-  the Lyapunov identity ``A G + G A^T = e^{AT} Q e^{A^T T} - Q`` solved as the
-  Kronecker system ``(I (x) A + A (x) I) vec G = vec(rhs)`` (n <= 4);
-* :func:`mp_gram_weight` -- 50-digit ``B M^+ B^T`` with ``M = B^T Sigma^-1 B``
-  and ``M^+`` from mpmath's symmetric eigendecomposition;
+* :func:`mp_gramian`, :func:`mp_gram_weight`, :func:`mp_chain`, :func:`mp_quantile`
+  -- the 50-digit reference ``test/support/reference.py`` (mpmath's expm, the
+  Kronecker-Lyapunov system or Gauss-Legendre quadrature, ``B M^+ B^T`` from
+  mpmath's symmetric eigendecomposition, quantiles by Newton on ``log Phi``),
+  rounded to floats;
 * :func:`lyapunov_gramian` -- ``G = X - e^{AT} X e^{A^T T}`` with X from
   scipy.linalg.solve_continuous_lyapunov (stable A, moderate n);
 * :func:`eigenbasis_gramian` -- the closed form for ``A = U diag(d) U^T``;
 * :func:`quadrature_gramian` -- scipy.integrate.quad_vec of the integrand;
 * :func:`recursion_gramian` -- the plain O(N) recursion ``S <- Q + F S F^T``
   over a chain built by :func:`reference_chain` (expm and quadrature);
-* :func:`dense_gram_weight` -- ``B pinv(M) B^T`` with numpy.linalg.pinv;
-* :func:`mp_quantile` -- the normal quantile by Newton on ``log Phi`` at 50 digits.
+* :func:`dense_gram_weight` -- ``B pinv(M) B^T`` with numpy.linalg.pinv.
 
 Errors are relative: ``||X - X_ref||_F / ||X_ref||_F`` for matrices and
 ``|w^T X w - w^T X_ref w| / |w^T X_ref w|`` for the quadratic forms the answers
 are made of.  The tolerances in :data:`TOLERANCE` are the ones stated in
-docs/reliability.md; ``tools/edge_cases.py`` sweeps the same classes with more
-sizes and seeds against the same references and tolerances.
+docs/reliability.md.
 """
 
 import math
@@ -47,9 +45,10 @@ from qeelgs_ros.engine.model import STEP_RTOL
 from qeelgs_ros.engine.solver import ACCURACY_RTOL
 import scipy.integrate
 import scipy.linalg
+import support.reference as mpr
 
 #: Working precision of the mpmath references [decimal digits].
-DPS = 50
+DPS = mpr.DPS
 EPS = float(np.finfo(float).eps)
 
 #: Stated tolerances (relative errors, see the module docstring).
@@ -120,70 +119,28 @@ def sigma_w_tolerance(condition):
 
 # -- references --------------------------------------------------------------------------
 
-def mp_matrix(values):
-    """Return ``values`` as an mpmath matrix (exact: every double converts exactly)."""
-    if isinstance(values, mp.matrix):
-        return values
-    array = np.atleast_2d(np.asarray(values, dtype=float))
-    return mp.matrix([[mp.mpf(float(x)) for x in row] for row in array])
-
-
 def to_float(matrix):
     """Round an mpmath matrix to a float ndarray."""
-    return np.array([[float(matrix[i, j]) for j in range(matrix.cols)]
-                     for i in range(matrix.rows)])
-
-
-def mp_expm(A, horizon):
-    """``e^{A T}`` at :data:`DPS` digits (mpmath's expm)."""
-    with mp.workdps(DPS):
-        return mp.expm(mp_matrix(A) * mp.mpf(float(horizon)))
+    return np.array(mpr.to_float_matrix(matrix))
 
 
 def mp_gramian(A, Q, horizon):
     """
-    ``int_0^T e^{As} Q e^{A^T s} ds`` at :data:`DPS` digits by the Kronecker-Lyapunov system.
+    ``int_0^T e^{As} Q e^{A^T s} ds`` at 50 digits, rounded (``support.reference.gramian``).
 
-    Needs ``lambda_i + lambda_j != 0`` for all eigenvalue pairs of A (no
-    integrators); ``Q`` may be a float array or an mpmath matrix.
+    ``Q`` may be a float array or an mpmath matrix (taken without rounding).
 
     Returns
     -------
     ndarray, shape (n, n)
 
     """
-    with mp.workdps(DPS):
-        a, q = mp_matrix(A), mp_matrix(Q)
-        n = a.rows
-        transition = mp.expm(a * mp.mpf(float(horizon)))
-        rhs = transition * q * transition.T - q
-        system = mp.zeros(n * n, n * n)
-        for i in range(n):
-            for j in range(n):
-                for k in range(n):
-                    system[i * n + j, k * n + j] += a[i, k]
-                    system[i * n + j, i * n + k] += a[j, k]
-        vec = mp.lu_solve(system, mp.matrix([rhs[i, j] for i in range(n) for j in range(n)]))
-        gram = mp.matrix(n, n)
-        for i in range(n):
-            for j in range(n):
-                gram[i, j] = (vec[i * n + j] + vec[j * n + i]) / 2
-        return to_float(gram)
+    return np.array(mpr.float_gramian(A, Q, horizon))
 
 
-def mp_gram_weight(B, Sigma, rtol='1e-30'):
-    """``B M^+ B^T`` with ``M = B^T Sigma^-1 B`` at :data:`DPS` digits (mpmath matrix)."""
-    with mp.workdps(DPS):
-        b, sigma = mp_matrix(B), mp_matrix(Sigma)
-        weight = b.T * mp.inverse(sigma) * b
-        weight = (weight + weight.T) / 2
-        values, vectors = mp.eigsy(weight)
-        largest = max(abs(values[i]) for i in range(weight.rows))
-        pinv = mp.zeros(weight.rows, weight.rows)
-        for i in range(weight.rows):
-            if abs(values[i]) > mp.mpf(rtol) * largest:
-                pinv += vectors[:, i] * vectors[:, i].T / values[i]
-        return b * pinv * b.T
+def mp_gram_weight(B, Sigma):
+    """``B M^+ B^T`` with ``M = B^T Sigma^-1 B`` at 50 digits (mpmath matrix)."""
+    return mpr.weight_gramian_input(B, Sigma)
 
 
 def lyapunov_gramian(A, Q, horizon):
@@ -222,18 +179,8 @@ def reference_chain(A, B, Sigma, dt):
 
 
 def mp_chain(A, B, Sigma, dt):
-    """
-    ZOH chain at :data:`DPS` digits for an invertible A without ``lambda_i + lambda_j = 0``.
-
-    ``A_d = e^{A dt}``, ``B_d = A^-1 (A_d - I) B`` and ``Sigma_d`` by :func:`mp_gramian`.
-    """
-    with mp.workdps(DPS):
-        a = mp_matrix(A)
-        transition = mp.expm(a * mp.mpf(float(dt)))
-        rhs = (transition - mp.eye(a.rows)) * mp_matrix(B)
-        B_d = np.column_stack([to_float(mp.lu_solve(a, rhs[:, j])).ravel()
-                               for j in range(rhs.cols)])
-        return to_float(transition), B_d, mp_gramian(A, Sigma, dt)
+    """ZOH chain ``(A_d, B_d, Sigma_d)`` at 50 digits, rounded to float arrays."""
+    return tuple(np.array(part) for part in mpr.float_chain(A, B, Sigma, dt))
 
 
 def recursion_gramian(F, Q, steps):
@@ -252,28 +199,11 @@ def dense_gram_weight(B, Sigma, rcond=1e-10):
 
 
 def mp_quantile(p=None, q=None):
-    """``Phi^-1(p)`` (or ``-Phi^-1(q)``) at :data:`DPS` digits: Newton on ``log Phi``."""
-    with mp.workdps(DPS):
-        if q is not None:
-            q = mp.mpf(float(q))
-            lower, sign = (q, -1) if q <= 0.5 else (1 - q, 1)
-        else:
-            p = mp.mpf(float(p))
-            lower, sign = (p, 1) if p <= 0.5 else (1 - p, -1)
-        target = mp.log(lower)
-        z = -mp.sqrt(-2 * target) if lower < mp.mpf('0.1') else mp.mpf(0)
-        for _ in range(200):
-            step = (mp.log(mp.ncdf(z)) - target) * mp.ncdf(z) / mp.npdf(z)
-            z -= step
-            if abs(step) < mp.mpf(10) ** (5 - DPS) * (1 + abs(z)):
-                break
-        return sign * z
+    """``Phi^-1(p)`` (or ``-Phi^-1(q)``) at 50 digits (an mpmath number)."""
+    return mpr.quantile(p=p, q=q)
 
 
-def mp_energy(gap, r2):
-    """``gap^2 / (2 R^2)`` with the gap as an mpmath number."""
-    with mp.workdps(DPS):
-        return float(mp.mpf(gap) ** 2 / (2 * mp.mpf(float(r2))))
+mp_energy = mpr.energy_of_gap
 
 
 def rel_fro(value, reference):
@@ -390,12 +320,9 @@ def reference_answer(plant, V, W, p1=0.9, p0=None):
     mean = 0.0
     if plant.get('P0') is not None or plant.get('x0') is not None:
         with mp.workdps(DPS):
-            costate = mp_expm(plant['A'], plant['horizon']).T * mp_matrix(w).T
-            if plant.get('P0') is not None:
-                w_v_w = float(mp.mpf(w_v_w) + (costate.T * mp_matrix(plant['P0'])
-                                               * costate)[0, 0])
-            if plant.get('x0') is not None:
-                mean = float((costate.T * mp_matrix(plant['x0']).T)[0, 0])
+            mean, spread = mpr.initial_state_terms(plant['A'], plant['horizon'], w,
+                                                   plant.get('x0'), plant.get('P0'))
+            w_v_w, mean = float(mp.mpf(w_v_w) + spread), float(mean)
     r2 = float(w @ W @ w) / w_v_w
     with mp.workdps(DPS):
         if p0 is None:
@@ -547,7 +474,7 @@ def test_unstable_gramians_and_energy_match_50_digits(rate, horizon):
     tol = TOLERANCE['unstable']
     assert rel_fro(grams.V, V) < tol and rel_fro(grams.W, W) < tol
     assert rel_form(plant['w'], grams.V, V) < tol and rel_form(plant['w'], grams.W, W) < tol
-    assert rel_fro(grams.transition, to_float(mp_expm(plant['A'], horizon))) < tol
+    assert rel_fro(grams.transition, np.array(mpr.float_transition(plant['A'], horizon))) < tol
     result = solver.min_energy(p1=0.97)
     check_energy(result)
     reference = reference_answer(plant, V, W, p1=0.97)
@@ -881,33 +808,20 @@ def test_moderate_input_scale_leaves_every_answer_unchanged(scale):
         assert rel(getattr(scaled, key), getattr(base, key)) < 1e-12, key
 
 
-@pytest.mark.parametrize('scale', [1e40, 1e100, 1e200])
+@pytest.mark.parametrize('scale', [1e40, 1e100, 1e200, 1e150, 1e300])
 def test_huge_input_scale_leaves_the_sampled_energies_unchanged_or_is_refused(scale):
+    # Beyond about 1e150, B^T Sigma^-1 B leaves the floating-point range: refused, naming why.
     plant = scale_plant()
     base = solver_of(plant).min_energy(p1=0.9, p0=0.2)
     with warnings.catch_warnings():
         warnings.simplefilter('ignore', RuntimeWarning)
         try:
             scaled = solver_of(plant, B=plant['B'] * scale).min_energy(p1=0.9, p0=0.2)
-        except ModelError:
-            return
-    for key in ('e_min', 'e_min_zoh', 'e_min_discrete'):
-        assert rel(getattr(scaled, key), getattr(base, key)) < 1e-10, key
-
-
-@pytest.mark.parametrize('scale', [1e150, 1e300])
-def test_input_matrix_beyond_the_range_raises_only_model_error(scale):
-    plant = scale_plant()
-    with warnings.catch_warnings():
-        warnings.simplefilter('ignore', RuntimeWarning)
-        try:
-            result = solver_of(plant, B=plant['B'] * scale).min_energy(p1=0.9, p0=0.2)
         except ModelError as error:
             assert error.field in ('system.B', 'horizon', 'sample_time'), str(error)
             return
-    base = solver_of(plant).min_energy(p1=0.9, p0=0.2)
     for key in ('e_min', 'e_min_zoh', 'e_min_discrete'):
-        assert rel(getattr(result, key), getattr(base, key)) < 1e-10, key
+        assert rel(getattr(scaled, key), getattr(base, key)) < 1e-10, key
 
 
 @pytest.mark.parametrize('scale', [1e-100, 1e-150, 1e-300, 1e100, 1e150])

@@ -456,6 +456,65 @@ def quantile(p=None, q=None):
     return ppf(p) if p is not None else isf(q)
 
 
+# -- float interface -----------------------------------------------------------------------
+#
+# For tests and sweeps that hold their data as float arrays: floats (nested lists or arrays)
+# in, floats (nested lists) out, the 50-digit work in between.  An ``mp.matrix`` argument is
+# taken as it is, without rounding.
+
+
+def as_mp_matrix(values):
+    """Return an ``mp.matrix`` unchanged, or floats (a 1-D sequence is one row) exactly."""
+    if isinstance(values, mp.matrix):
+        return values
+    rows = _rows(values)
+    if not isinstance(rows[0], (list, tuple)):
+        rows = [rows]
+    return to_mp_matrix(rows)
+
+
+def float_transition(A, t):
+    """Return ``e^{A t}`` rounded to floats."""
+    return to_float_matrix(expm(as_mp_matrix(A), t))
+
+
+def float_gramian(A, Q, horizon):
+    """Return ``int_0^T e^{A s} Q e^{A^T s} ds`` rounded to floats (:func:`gramian`)."""
+    return to_float_matrix(gramian(as_mp_matrix(A), as_mp_matrix(Q), horizon))
+
+
+def weight_gramian_input(B, Sigma, R=None):
+    """Return ``B W^+ B^T`` (W = ``B^T Sigma^-1 B`` or R) as an ``mp.matrix``."""
+    return effort(as_mp_matrix(B), as_mp_matrix(Sigma),
+                  None if R is None else as_mp_matrix(R))[2]
+
+
+def float_chain(A, B, Sigma, sample_time):
+    """Return the exact ZOH chain ``(A_d, B_d, Sigma_d)`` rounded to floats."""
+    a, b, sigma = as_mp_matrix(A), as_mp_matrix(B), as_mp_matrix(Sigma)
+    return (to_float_matrix(expm(a, sample_time)), to_float_matrix(zoh_input(a, b, sample_time)),
+            to_float_matrix(gramian(a, sigma, sample_time)))
+
+
+@precise
+def initial_state_terms(A, horizon, w, x0=None, P0=None):
+    """
+    Return ``(w^T e^{AT} x0, w^T e^{AT} P0 e^{A^T T} w)`` (0 for an absent x0 or P0).
+
+    The two terms of the terminal statistic that a random initial state adds.
+    """
+    costate = expm(as_mp_matrix(A), horizon).T * as_mp_matrix(w).T
+    mean = mp.mpf(0) if x0 is None else (costate.T * as_mp_matrix(x0).T)[0, 0]
+    spread = mp.mpf(0) if P0 is None else quadratic(costate, as_mp_matrix(P0))
+    return mean, spread
+
+
+@precise
+def energy_of_gap(gap, r2):
+    """Return ``gap^2 / (2 R^2)`` as a float, the gap taken at full precision."""
+    return float(mp.mpf(gap) ** 2 / (2 * mp.mpf(r2)))
+
+
 # -- the whole problem -----------------------------------------------------------------------
 
 
