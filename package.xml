@@ -21,13 +21,19 @@
   <exec_depend>python3-yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
-  <exec_depend>python3-threadpoolctl</exec_depend>
+  <!-- launch/qeelgs.launch.py -->
+  <exec_depend>ament_index_python</exec_depend>
+  <exec_depend>launch</exec_depend>
+  <exec_depend>launch_ros</exec_depend>
+  <!-- threadpoolctl has no rosdep key: it is optional (without it BLAS keeps its own
+       thread count); `pip install threadpoolctl` to pin BLAS to one thread. -->
 
   <test_depend>ament_flake8</test_depend>
   <test_depend>ament_pep257</test_depend>
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
-  <test_depend>python3-mpmath</test_depend>
+  <!-- The 50-digit reference tests also need mpmath, which has no rosdep key:
+       `pip install mpmath` (requirements.txt pins it). -->
 
   <export>
     <build_type>ament_python</build_type>

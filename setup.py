@@ -9,7 +9,8 @@ package_name = 'qeelgs_ros'
 setup(
     name=package_name,
     version='0.1.0',
-    packages=find_packages(exclude=['test']),
+    # Only the library itself: not bench/, test/ or anything else with an __init__.py.
+    packages=find_packages(include=[package_name, package_name + '.*']),
     data_files=[
         ('share/ament_index/resource_index/packages', ['resource/' + package_name]),
         ('share/' + package_name, ['package.xml']),
@@ -17,6 +18,8 @@ setup(
         ('share/' + package_name + '/config', glob('config/*.yaml')),
     ],
     install_requires=['setuptools'],
+    # `colcon test` runs pytest only for packages that declare it as a test dependency.
+    extras_require={'test': ['pytest']},
     zip_safe=True,
     maintainer='qeelgs developers',
     maintainer_email='dev@qeelgs.example',

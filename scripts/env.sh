@@ -4,11 +4,15 @@
 #     source scripts/env.sh
 #
 # after `make build`.  It activates .venv, sources colcon's install/setup.bash
-# (qeelgs_interfaces), and sets:
-#   PATH                    .venv/bin first (qeelgs, qeelgs_node, colcon, pytest)
-#   AMENT_PREFIX_PATH       install/qeelgs_interfaces and .venv (ament index)
+# (qeelgs_interfaces and qeelgs_ros, as in a ROS 2 workspace), and sets:
+#   PATH                    install/qeelgs_ros/lib/qeelgs_ros (qeelgs, qeelgs_node:
+#                           the executables `ros2 run` starts), then .venv/bin
+#                           (python, colcon, pytest)
+#   AMENT_PREFIX_PATH       install/qeelgs_ros, install/qeelgs_interfaces and .venv
+#                           (ament index: ros2 run/launch, get_package_share_directory)
 #   CMAKE_PREFIX_PATH       the same prefixes (for building against them)
-#   PYTHONPATH              install/qeelgs_interfaces/lib/python3.X/site-packages
+#   PYTHONPATH              build/qeelgs_ros (the symlink install: the working
+#                           tree's qeelgs_ros/) and install/*/lib/python3.X/site-packages
 #   LD_LIBRARY_PATH         install/qeelgs_interfaces/lib, .venv/lib and the
 #                           libraries vendored by the ROS wheels (site-packages/ros_*.libs)
 #   _ROS_WHEELS_BOOTSTRAP_COMPLETE=1
@@ -65,6 +69,7 @@ if [ -f "${_qeelgs_root}/install/setup.bash" ]; then
     if [ "${_qeelgs_had_u}" = 1 ]; then
         set -u
     fi
+    _qeelgs_prepend PATH "${_qeelgs_root}/install/qeelgs_ros/lib/qeelgs_ros"
 else
     echo "scripts/env.sh: ${_qeelgs_root}/install/setup.bash is missing; run 'make build' first" >&2
 fi
