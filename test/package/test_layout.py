@@ -91,8 +91,8 @@ def _python(code):
 
 def test_only_the_library_is_installed():
     """setup.py installs the qeelgs_ros package alone (no bench, no test)."""
-    top_level = _python("from importlib.metadata import distribution; "
-                        "print(distribution('qeelgs_ros').read_text('top_level.txt'))")
+    top_level = _python('from importlib.metadata import distribution; '
+                        'print(distribution("qeelgs_ros").read_text("top_level.txt"))')
     assert top_level.split() == [PACKAGE]
     assert _python("import importlib.util; print(importlib.util.find_spec('bench'))") == 'None'
 

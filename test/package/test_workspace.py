@@ -37,7 +37,7 @@ BUILD_TIMEOUT = 900
 
 
 def workspace_commands():
-    """The shell lines of the README's workspace section (its first bash block)."""
+    """Return the shell lines of the README's workspace section (its first bash block)."""
     with open(README, encoding='utf-8') as stream:
         text = stream.read()
     section = re.search(r'^## In a ROS 2 workspace\n(.*?)(?=^## )', text, re.S | re.M)
@@ -49,14 +49,14 @@ def workspace_commands():
 
 
 def documented(prefix):
-    """The one documented command that starts with ``prefix``."""
+    """Return the one documented command that starts with ``prefix``."""
     lines = [line for line in workspace_commands() if line.startswith(prefix)]
     assert len(lines) == 1, f'expected one "{prefix}" line in the README, got {lines}'
     return lines[0]
 
 
 def base_environment():
-    """This process's environment (the venv) without the project's own build and install."""
+    """Return this environment (the venv) without the project's own build and install."""
     own = (os.path.join(ROOT, 'install'), os.path.join(ROOT, 'build'))
     env = dict(os.environ)
     for name in PATH_VARIABLES:
