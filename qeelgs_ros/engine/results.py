@@ -32,9 +32,16 @@ def json_safe(value):
 class Record:
     """Mixin: ``to_dict()`` with JSON-safe values (infinite -> None)."""
 
+    #: Leading keys of ``to_dict()``: the published order, where inheritance would
+    #: otherwise put the shared fields first; the other fields follow as declared.
+    KEY_ORDER = ()
+
     def to_dict(self):
         """Return the fields as a dict of plain Python values; non-finite numbers become None."""
-        return {item.name: json_safe(getattr(self, item.name)) for item in fields(self)}
+        names = [item.name for item in fields(self)]
+        ordered = [name for name in self.KEY_ORDER if name in names]
+        ordered += [name for name in names if name not in ordered]
+        return {name: json_safe(getattr(self, name)) for name in ordered}
 
 
 @dataclass(frozen=True)
@@ -61,6 +68,8 @@ class SnrResult(DirectionStatistics):
     metrics are given too; ``reason`` says why a direction is not reachable.
     """
 
+    KEY_ORDER = ('r2', 'w_wc_w', 'w_v_w', 'reachable', 'horizon')
+
     reachable: bool
     sample_time: Optional[float] = None
     r2_zoh: Optional[float] = None
@@ -78,6 +87,9 @@ class EnergyResult(DirectionStatistics):
     with their complements (``q = 1 - p``) for the tails.  Not ``feasible``:
     the direction is unreachable, ``e_min`` is infinite and ``reason`` says why.
     """
+
+    KEY_ORDER = ('feasible', 'e_min', 'r2', 'p0', 'q0', 'p1', 'q1', 'z_gap', 'beta', 'shift',
+                 'w_wc_w', 'w_v_w', 'horizon')
 
     feasible: bool
     e_min: float
