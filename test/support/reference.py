@@ -633,3 +633,36 @@ class Reference:
             rows.append(scale * (gain * costate))
             costate = self.A_d.T * costate
         return rows[::-1]
+
+
+# -- closed-loop (feedback) optimum ----------------------------------------------------------
+#
+# Appended for the feedback engine.  Independent of it: the binary divergence from its
+# definition, and the Doob h-transform multiplier ``kappa d/dz log h`` from Phi and phi
+# directly (the engine uses Mills ratios), both at 50 digits.
+
+
+@precise
+def binary_kl(p1=None, p0=None, q1=None, q0=None):
+    """Return ``kl(p1 || p0) = p1 log(p1/p0) + q1 log(q1/q0)``; probabilities as p or q."""
+    p1 = mp.mpf(p1) if p1 is not None else 1 - mp.mpf(q1)
+    q1 = mp.mpf(q1) if q1 is not None else 1 - p1
+    p0 = mp.mpf(p0) if p0 is not None else 1 - mp.mpf(q0)
+    q0 = mp.mpf(q0) if q0 is not None else 1 - p0
+    return p1 * mp.log(p1 / p0) + q1 * mp.log(q1 / q0)
+
+
+def _h_parts(p1, q1, p0, q0, remaining, z):
+    s = mp.sqrt(remaining)
+    up, down = mp.ncdf(z / s), mp.ncdf(-z / s)
+    h = (p1 / p0) * up + (q1 / q0) * down
+    dh = (p1 / p0 - q1 / q0) * mp.npdf(z / s) / s
+    return h, dh
+
+
+@precise
+def h_transform_multiplier(kappa, p1, q1, p0, q0, remaining, z):
+    """Return ``kappa d/dz log h(u, z)`` (normalized units) at 50 digits."""
+    h, dh = _h_parts(mp.mpf(p1), mp.mpf(q1), mp.mpf(p0), mp.mpf(q0), mp.mpf(remaining),
+                     mp.mpf(z))
+    return mp.mpf(kappa) * dh / h

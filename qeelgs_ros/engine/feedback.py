@@ -1,0 +1,488 @@
+"""
+The closed-loop optimum: the least energy of a state-feedback control that moves p0 to p1.
+
+The quantile-energy equality is the minimum over open-loop inputs.  With state
+feedback the problem reduces to the predicted terminal statistic
+``y_t = w^T Psi(T, t) x_t`` (``Psi(T, t) = e^{A (T - t)}``), which obeys
+
+    dy = b(t) alpha dt + sigma(t) dB,    energy 1/2 int b alpha^2 dt,
+    b = w^T Psi B M^+ B^T Psi^T w,   sigma^2 = w^T Psi Sigma Psi^T w,   kappa = sigma^2 / b,
+
+under the cheapest input ``u = alpha M^+ B^T Psi^T w`` that moves y at rate
+``b alpha`` (any other component costs energy and moves nothing).
+
+* Constant kappa: ``E_fb = kappa kl(p1 || p0)``, attained by the Doob h-transform
+  ``alpha = kappa d/dy log h``, ``h = (p1/p0) Phi((y - a)/s) + (q1/q0) Phi((a - y)/s)``.
+* In general ``kappa_min kl <= E_fb <= min(E_open, kappa_max kl)``; the value
+  solves an HJB (:mod:`.feedback_hjb`).
+* Sampled data (ZOH steps with feedback at the samples) is an exact dynamic
+  program on the chain of y (:mod:`.feedback_dp`), between the continuous
+  value and the open-loop ZOH energy.
+
+All probabilities are carried with their complements; a target below the
+baseline is solved in the mirrored frame ``z = -(y - a) / s0``.
+"""
+
+from dataclasses import dataclass
+import math
+from typing import Optional
+
+import numpy as np
+import scipy.linalg
+
+from . import feedback_dp, feedback_hjb
+from .control import adjoint_sequence
+from .equality import min_energy, Probability, quantile_gap
+from .feedback_dp import FeedbackPolicy, StatisticChain
+from .feedback_grid import Grid
+from .model import ModelError
+from .results import Record
+
+__all__ = ['binary_kl', 'ClosedLoop', 'closed_loop', 'FeedbackResult', 'FeedbackPolicy',
+           'Frame', 'kappa_profile', 'KappaRange', 'kappa_range', 'MODES', 'sampled_chain',
+           'sampled_optimum']
+
+#: Sampled metrics, as for plans.
+MODES = ('zoh', 'discrete')
+#: Grid spacing of the sampled dynamic program [normalized units]; the error
+#: estimate repeats it at twice the spacing.
+DP_STEP = 0.01
+#: Points of the uniform time grid on which kappa is scanned (then refined).
+KAPPA_POINTS = 257
+#: kappa counts as constant when ``kappa_max / kappa_min - 1`` is below this.
+CONSTANT_RTOL = 1e-9
+#: ``b(t)`` below this fraction of its largest value counts as zero (kappa infinite).
+GAIN_RTOL = 1e-13
+_TERMS = 24
+
+
+def _g(x):
+    """``(1 + x) log(1 + x) - x`` without cancellation (>= 0)."""
+    if abs(x) < 0.1:
+        return math.fsum((-1.0) ** k * x ** k / (k * (k - 1)) for k in range(2, _TERMS))
+    if x <= -1.0:
+        return 1.0
+    return (1.0 + x) * math.log1p(x) - x
+
+
+def binary_kl(target, base):
+    """
+    Binary divergence ``kl(p1 || p0) = p1 log(p1/p0) + q1 log(q1/q0)`` without cancellation.
+
+    Written as ``p0 g(d/p0) + q0 g(-d/q0)``, ``g(x) = (1 + x) log(1 + x) - x``,
+    ``d = p1 - p0`` taken from the exactly given representations: both terms are
+    nonnegative, so tails (``q1 = 1e-12``) and tiny gaps keep their digits.
+
+    Parameters
+    ----------
+    target, base : Probability
+
+    Returns
+    -------
+    float
+
+    """
+    delta = feedback_hjb.difference(base, target)
+    if delta == 0.0:
+        return 0.0
+    return base.p * _g(delta / base.p) + base.q * _g(-delta / base.q)
+
+
+def _mirrored(probability):
+    swap = {'p': 'q', 'q': 'p', 'z': 'z'}
+    return Probability(probability.q, probability.p, -probability.z, swap[probability.exact])
+
+
+@dataclass(frozen=True)
+class Frame:
+    """
+    The normalized frame ``z = sign (y - offset) / scale`` in which the target lies above.
+
+    Attributes
+    ----------
+    sign : float
+        +1, or -1 when ``p1 < p0`` (then the event is mirrored).
+    target, base : Probability
+        Target and baseline of the normalized event ``{z_T >= 0}``.
+    start : float
+        Normalized start (the mean of ``z_0`` for a random initial state).
+    spread : float
+        Normalized variance of ``z_0`` (0 for a deterministic x0).
+    scale : float
+        ``s0 = sqrt(w^T V_T w)`` (noise only) [units of y].
+    offset : float
+        Threshold in y at which the baseline is p0 (the model's threshold
+        when p0 is the model's own).
+
+    """
+
+    sign: float
+    target: Probability
+    base: Probability
+    start: float
+    spread: float
+    scale: float
+    offset: float
+
+    @classmethod
+    def create(cls, target, base, mean, scale, spread):
+        """Build the frame from the physical mean of ``y_0``, ``s0`` and the normalized spread."""
+        sign = 1.0 if target.p >= base.p else -1.0
+        if sign < 0:
+            target, base = _mirrored(target), _mirrored(base)
+        start = base.z * math.sqrt(1.0 + spread)
+        return cls(sign=sign, target=target, base=base, start=start, spread=spread,
+                   scale=scale, offset=mean - sign * scale * start)
+
+
+@dataclass(frozen=True)
+class KappaRange:
+    """``kappa_min``, ``kappa_max`` of ``kappa(t) = sigma^2 / b`` on ``[0, T]`` (inf where b = 0)."""
+
+    kappa_min: float
+    kappa_max: float
+
+    @property
+    def constant(self):
+        """Whether kappa is constant to :data:`CONSTANT_RTOL`."""
+        return math.isfinite(self.kappa_max) and (
+            self.kappa_max - self.kappa_min <= CONSTANT_RTOL * self.kappa_min)
+
+
+def kappa_profile(A, Sigma, gram_weight, w, horizon, times):
+    """
+    Return ``b(t)``, ``sigma^2(t)`` and ``kappa(t)`` of the predicted statistic.
+
+    Parameters
+    ----------
+    A, Sigma : ndarray, shape (n, n)
+    gram_weight : ndarray, shape (n, n)
+        ``B M^+ B^T`` (or ``B R^-1 B^T``).
+    w : ndarray, shape (n,)
+    horizon : float
+    times : array_like, shape (K,)
+        Times t in ``[0, T]`` [s].
+
+    Returns
+    -------
+    gain, noise, kappa : ndarray, shape (K,)
+
+    """
+    times = np.asarray(times, dtype=float)
+    costates = np.stack([scipy.linalg.expm(A.T * (horizon - t)) @ w for t in times])
+    return _forms(costates, Sigma, gram_weight)
+
+
+def _forms(costates, Sigma, gram_weight):
+    gain = np.einsum('ki,ij,kj->k', costates, gram_weight, costates)
+    noise = np.einsum('ki,ij,kj->k', costates, Sigma, costates)
+    zero = gain <= GAIN_RTOL * max(float(gain.max()), np.finfo(float).tiny)
+    with np.errstate(divide='ignore'):
+        kappa = np.where(zero, math.inf, noise / np.where(zero, 1.0, gain))
+    return np.maximum(gain, 0.0), noise, kappa
+
+
+def kappa_range(A, Sigma, gram_weight, w, horizon, points=KAPPA_POINTS):
+    """
+    Return the :class:`KappaRange` of kappa on ``[0, T]``.
+
+    Scanned on a uniform grid (one exponential, then the adjoint recursion);
+    each extremum is refined by a bounded scalar search between its neighbours.
+    """
+    import scipy.optimize
+    times = np.linspace(0.0, horizon, points)
+    step = scipy.linalg.expm(A * (horizon / (points - 1)))
+    costates = adjoint_sequence(step, w, points)
+    gain, noise, kappa = _forms(costates, Sigma, gram_weight)
+
+    def at(t):
+        return float(kappa_profile(A, Sigma, gram_weight, w, horizon, [t])[2][0])
+
+    def refine(index, sense):
+        low = times[max(index - 1, 0)]
+        high = times[min(index + 1, points - 1)]
+        found = scipy.optimize.minimize_scalar(lambda t: sense * at(t), bounds=(low, high),
+                                               method='bounded',
+                                               options={'xatol': 1e-10 * horizon})
+        return min(sense * kappa[index], sense * found.fun) * sense
+
+    low = refine(int(np.argmin(kappa)), 1.0)
+    high = math.inf if not np.isfinite(kappa).all() else refine(int(np.argmax(kappa)), -1.0)
+    if high - low <= CONSTANT_RTOL * low:
+        high = low = float(np.median(kappa))
+    return KappaRange(kappa_min=float(low), kappa_max=float(high))
+
+
+def sampled_chain(sampled, effort, w, mode):
+    """
+    The chain of the predicted statistic under one sampled metric.
+
+    Parameters
+    ----------
+    sampled : SampledGramians
+        The solver's cached sampled quantities (chain, both metrics' gains).
+    effort : EffortFactor
+        The plant's effort factor (``M`` or ``R``).
+    w : ndarray, shape (n,)
+    mode : {'zoh', 'discrete'}
+
+    Returns
+    -------
+    chain : StatisticChain
+        Normalized by ``s0^2``.
+    statistic, directions, rates : ndarray
+        Rows ``c_k`` (N, n), ``gain g_k`` (N, m), ``B_d^T g_k`` (N, m).
+    weight : ndarray, shape (m, m)
+        ``dt M`` or ``M_d``.
+    terminal_variance : float
+        ``s0^2 = sum_k g_k^T Sigma_d g_k``.
+
+    """
+    if mode not in MODES:
+        raise ModelError('mode', f'must be one of {", ".join(MODES)}, got {mode!r}')
+    discrete = sampled.chain
+    if mode == 'zoh':
+        gain, weight = sampled.gain_zoh, discrete.sample_time * effort.weight
+    else:
+        gain, weight = sampled.chain_effort.gain, sampled.chain_effort.weight
+    adjoints = adjoint_sequence(discrete.A_d, w, sampled.steps)
+    statistic = adjoints @ discrete.A_d
+    rates = adjoints @ discrete.B_d
+    directions = adjoints @ gain.T
+    variance = np.einsum('ki,ij,kj->k', adjoints, discrete.Sigma_d, adjoints)
+    total = float(variance.sum())
+    gains = np.maximum(np.einsum('ki,ki->k', rates, directions), 0.0)
+    chain = StatisticChain(gain=gains / total, variance=variance / total)
+    return chain, statistic, directions, rates, weight, total
+
+
+@dataclass(frozen=True)
+class FeedbackResult(Record):
+    """
+    Closed-loop minimum energies from p0 to p1, against the open-loop ones.
+
+    ``e_min_feedback`` is the continuous-time optimum (closed form when kappa is
+    constant, else the HJB with its error estimate ``e_min_feedback_error``);
+    ``e_min_feedback_zoh`` / ``_discrete`` the exact optima of the sampled
+    system with feedback at the samples (``*_grid_error`` their grid error
+    estimates).  ``kl_floor`` is ``kl(p1 || p0)`` (``kappa_min kl`` with an
+    explicit R); ``feedback_ratio = e_min_feedback / e_min``.  With
+    ``max_command`` the policy's commands are clipped and ``p1_clipped``,
+    ``q1_clipped``, ``energy_clipped`` are what it then reaches and costs.
+    """
+
+    feasible: bool
+    e_min_feedback: float
+    e_min_feedback_error: float
+    e_min: float
+    kl_floor: float
+    kl_divergence: float
+    kappa_min: float
+    kappa_max: float
+    kappa_constant: bool
+    feedback_ratio: float
+    lam: float
+    p0: float
+    q0: float
+    p1: float
+    q1: float
+    horizon: float
+    method: str
+    sample_time: Optional[float] = None
+    steps: Optional[int] = None
+    mode: Optional[str] = None
+    e_min_feedback_zoh: Optional[float] = None
+    e_min_feedback_zoh_grid_error: Optional[float] = None
+    e_min_feedback_discrete: Optional[float] = None
+    e_min_feedback_discrete_grid_error: Optional[float] = None
+    e_min_zoh: Optional[float] = None
+    e_min_discrete: Optional[float] = None
+    max_command: Optional[float] = None
+    p1_clipped: Optional[float] = None
+    q1_clipped: Optional[float] = None
+    energy_clipped: Optional[float] = None
+    reason: str = ''
+
+
+@dataclass(frozen=True, eq=False)
+class ClosedLoop:
+    """A :class:`FeedbackResult` and the sampled policy of its mode (None without dt)."""
+
+    result: FeedbackResult
+    policy: Optional[FeedbackPolicy]
+    frame: Frame
+
+
+def _frame(model, horizon_gramians, target, base, w):
+    costate = horizon_gramians.transition.T @ w
+    variance = float(w @ horizon_gramians.V @ w)
+    spread = 0.0
+    if model.P0 is not None:
+        spread = float(costate @ model.P0 @ costate) / variance
+    mean = float(costate @ model.x0)
+    return Frame.create(target, base, mean, math.sqrt(variance), spread)
+
+
+def _reachable(horizon_gramians, w):
+    form = float(w @ horizon_gramians.W @ w)
+    floor = (horizon_gramians.doublings + 1) * np.finfo(float).eps * horizon_gramians.W_max * (
+        float(w @ w))
+    return form > floor / 1e-6
+
+
+def _continuous(model, effort, horizon, w, frame, kappas, kl):
+    """Return (energy, error, lam, method) of the continuous optimum."""
+    target, base = frame.target, frame.base
+    log_ratio = (math.log(target.p) - math.log(base.p)) - (math.log(target.q)
+                                                             - math.log(base.q))
+    if kappas.constant and frame.spread == 0.0:
+        return kappas.kappa_min * kl, 0.0, kappas.kappa_min * log_ratio, 'closed_form'
+    if kappas.constant:
+        prof = feedback_hjb.Profile(noise=np.ones(1), gain=np.array([1.0 / kappas.kappa_min]),
+                                    terminal_variance=frame.scale ** 2)
+        grid = feedback_hjb.hjb_grid(prof, frame.start, frame.spread)
+
+        def evaluate(lam):
+            return feedback_hjb.cole_hopf(prof, grid, [lam], frame.start, frame.spread)
+        lam = feedback_hjb.root(feedback_hjb._residual(evaluate, target.q, target.p),
+                                kappas.kappa_min * log_ratio)
+        value = float(evaluate(lam)[0][0]) - lam * target.q
+        return value, 8.0 * np.finfo(float).eps * max(value, 1.0), lam, 'cole_hopf'
+    prof = feedback_hjb.profile(model.A, model.Sigma, effort.gram_weight, w, horizon)
+    guess = kappas.kappa_min * log_ratio
+    solution = feedback_hjb.continuous_optimum(prof, frame.start, frame.spread, target.q,
+                                               target.p, guess)
+    return solution.energy, solution.error, solution.lam, 'hjb'
+
+
+def sampled_optimum(sampled, effort, w, frame, mode, lam_guess=None, grid_step=DP_STEP,
+                    keep_policy=True):
+    """
+    The sampled closed-loop optimum of one metric and its policy.
+
+    Returns
+    -------
+    energy : float
+        The policy's expected energy on the fine grid.
+    grid_error : float
+        ``|E_h - E_2h|``: the first-order bound (the error is O(h) where the policy
+        switches between pushing and giving up, O(h^2) elsewhere).
+    policy : FeedbackPolicy or None
+
+    """
+    chain, statistic, directions, rates, weight, _ = sampled_chain(sampled, effort, w, mode)
+    target, base = frame.target, frame.base
+    margin = 9.0 + 6.0 * math.sqrt(frame.spread)
+    fine = Grid.covering(min(frame.start, 0.0), max(frame.start, 0.0), step=grid_step,
+                         margin=margin, anchor=frame.start)
+    if fine.size * chain.steps > feedback_dp.MAX_TABLE:
+        raise ModelError('sample_time', f'the policy table of {chain.steps} steps x '
+                         f'{fine.size} grid nodes exceeds {feedback_dp.MAX_TABLE} entries; '
+                         'use a longer sample time')
+    coarse = Grid(start=fine.start, step=2.0 * fine.step, size=(fine.size + 1) // 2)
+    log_ratio = (math.log(target.p) - math.log(base.p)) - (math.log(target.q)
+                                                             - math.log(base.q))
+    if lam_guess is None:
+        lam_guess = log_ratio / max(float(chain.gain.sum()), np.finfo(float).tiny)
+    rough = feedback_dp.solve(chain, coarse, frame.start, frame.spread, target.q, target.p,
+                              lam_guess)
+    exact = feedback_dp.solve(chain, fine, frame.start, frame.spread, target.q, target.p,
+                              rough.lam, keep_policy=keep_policy)
+    policy = None
+    if keep_policy:
+        tables = exact.tables
+        hit, miss = (tables.hit, tables.miss) if frame.sign > 0 else (tables.miss, tables.hit)
+        policy = FeedbackPolicy(mode=mode, sample_time=sampled.chain.sample_time, grid=fine,
+                                alpha=tables.alpha, event_probability=hit,
+                                event_complement=miss, statistic=statistic,
+                                directions=directions, rates=rates, weight=weight,
+                                chain=chain, offset=frame.offset, scale=frame.scale,
+                                sign=frame.sign)
+    return exact.energy, abs(exact.energy - rough.energy), policy
+
+
+def closed_loop(model, effort, horizon_gramians, target, base, w=None, sampled=None,
+                mode='zoh', max_command=None, metrics=MODES, grid_step=DP_STEP):
+    """
+    Answer the closed-loop question for one target: energies, bounds and the policy.
+
+    Meant to be called by ``Solver.feedback`` with what the solver already has.
+
+    Parameters
+    ----------
+    model : Model
+        The plant (A, Sigma, x0, P0, threshold).
+    effort : EffortFactor
+        ``GramianCache.effort``.
+    horizon_gramians : HorizonGramians
+        ``GramianCache.horizon(T)``: ``e^{A T}``, ``V_T``, ``W_c``.
+    target, base : Probability
+        p1 and p0 (with complements).
+    w : ndarray, shape (n,), optional
+        Event normal; the model's by default.
+    sampled : SampledGramians, optional
+        ``GramianCache.sampled(T, dt)``: with it, the sampled optima and the policy.
+    mode : {'zoh', 'discrete'}
+        Metric of the returned policy.
+    max_command : float, optional
+        Elementwise clipping of the policy's commands; its effect is evaluated.
+    metrics : sequence of str
+        Sampled metrics whose optimum is computed (``mode`` always is).
+    grid_step : float
+        Spacing of the sampled dynamic program's grid [normalized units].
+
+    Returns
+    -------
+    ClosedLoop
+
+    """
+    if mode not in MODES:
+        raise ModelError('mode', f'must be one of {", ".join(MODES)}, got {mode!r}')
+    if max_command is not None and not max_command > 0.0:
+        raise ModelError('max_command', f'must be > 0, got {max_command!r}')
+    w = model.w if w is None else np.asarray(w, dtype=float)
+    horizon = horizon_gramians.horizon
+    frame = _frame(model, horizon_gramians, target, base, w)
+    gap = quantile_gap(base, target)
+    e_open = min_energy(gap, float(w @ horizon_gramians.W @ w) / (
+        frame.scale ** 2 * (1.0 + frame.spread)))
+    kl = binary_kl(target, base)
+    kappas = kappa_range(model.A, model.Sigma, effort.gram_weight, w, horizon)
+    floor = kl if model.R is None else kappas.kappa_min * kl
+    common = dict(kl_floor=floor, kl_divergence=kl, kappa_min=kappas.kappa_min,
+                  kappa_max=kappas.kappa_max, kappa_constant=kappas.constant,
+                  p0=base.p, q0=base.q, p1=target.p, q1=target.q, horizon=horizon,
+                  max_command=max_command)
+    if gap == 0.0 or not _reachable(horizon_gramians, w):
+        energy = 0.0 if gap == 0.0 else math.inf
+        reason = '' if gap == 0.0 else 'direction w is not reachable on the horizon'
+        result = FeedbackResult(feasible=gap == 0.0, e_min_feedback=energy,
+                                e_min_feedback_error=0.0, e_min=e_open, feedback_ratio=(
+                                    1.0 if gap == 0.0 else math.nan), lam=0.0,
+                                method='trivial', reason=reason, **common)
+        return ClosedLoop(result=result, policy=None, frame=frame)
+    energy, error, lam, method = _continuous(model, effort, horizon, w, frame, kappas, kl)
+    sampled_fields = {}
+    policy = None
+    if sampled is not None:
+        sampled_fields.update(sample_time=sampled.chain.sample_time, steps=sampled.steps,
+                              mode=mode)
+        for metric in MODES:
+            if metric != mode and metric not in metrics:
+                continue
+            value, grid_error, built = sampled_optimum(sampled, effort, w, frame, metric, lam,
+                                                       grid_step, keep_policy=metric == mode)
+            sampled_fields[f'e_min_feedback_{metric}'] = value
+            sampled_fields[f'e_min_feedback_{metric}_grid_error'] = grid_error
+            sampled_fields[f'e_min_{metric}'] = min_energy(
+                gap, float(w @ (sampled.W_zoh if metric == 'zoh' else sampled.W_discrete) @ w)
+                / (frame.scale ** 2 * (1.0 + frame.spread)))
+            policy = built if metric == mode else policy
+        if max_command is not None:
+            policy = policy.with_max_command(max_command)
+            clipped, p, q = policy.evaluate(frame.start, frame.spread)
+            sampled_fields.update(p1_clipped=p, q1_clipped=q, energy_clipped=clipped)
+    result = FeedbackResult(feasible=True, e_min_feedback=energy, e_min_feedback_error=error,
+                            e_min=e_open, feedback_ratio=energy / e_open if e_open else 1.0,
+                            lam=lam, method=method, **common, **sampled_fields)
+    return ClosedLoop(result=result, policy=policy, frame=frame)

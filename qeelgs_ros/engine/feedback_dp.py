@@ -1,0 +1,462 @@
+"""
+The sampled-data closed-loop optimum: an exact dynamic program on the predicted statistic.
+
+On the ZOH chain ``X_{k+1} = A_d X_k + B_d U_k + xi_k`` the predicted terminal
+statistic ``y_k = c_k^T X_k``, ``c_k = (A_d^T)^{N-k} w``, obeys
+
+    y_{k+1} = y_k + r_k + eta_k,    r_k = g_k^T B_d U_k,   eta_k ~ N(0, g_k^T Sigma_d g_k),
+
+with ``g_k = (A_d^T)^{N-1-k} w``.  The cheapest command with a given ``r_k``
+is ``U_k = alpha_k gain g_k`` (``gain = M^+ B_d^T / dt`` for the ``zoh``
+metric, ``M_d^+ B_d^T`` for the ``discrete`` one) at the cost
+``r_k^2 / (2 b_k)``, ``b_k = g_k^T B_d gain g_k``.  With a multiplier lambda on
+missing the event the Bellman recursion is
+
+    V_N(y) = lambda 1{y < a},
+    V_k(y) = min_z [ (z - y)^2 / (2 b_k) + E V_{k+1}(z + eta_k) ],
+
+solved on a grid of ``z = (y - a) / s0``: the Gaussian expectation is the
+exact hat-kernel convolution (:mod:`.feedback_grid`), the minimum a global
+search over grid nodes refined by a parabola, the last step in closed form.
+lambda is found by root finding so that the policy's own probability (a policy
+evaluation alongside the recursion) is the target.  The only error is the
+grid's, ``O(h^2)``; it is estimated by repeating on the grid of spacing 2h.
+"""
+
+from dataclasses import dataclass, replace
+import math
+from typing import Optional
+
+import numpy as np
+import scipy.optimize
+from scipy.special import ndtr
+
+from .feedback_grid import cubic, Grid, hat_kernel, smooth, step_kernel
+
+#: Relative accuracy of the probability the root finder achieves.
+PROBABILITY_RTOL = 1e-10
+#: First step of the secant method in ``log lambda``.
+SECANT_STEP = 0.02
+#: Largest ``steps * grid size`` of a policy table (two float tables of that size are kept).
+MAX_TABLE = 40_000_000
+#: Largest number of ``grid x window`` entries formed at once in the minimization.
+_BLOCK = 1 << 21
+
+
+@dataclass(frozen=True)
+class StatisticChain:
+    """
+    The 1-D chain of the predicted statistic in normalized units (``z = sign (y - a) / s0``).
+
+    Attributes
+    ----------
+    gain : ndarray, shape (N,)
+        ``b_k / s0^2`` (0 where the step cannot move y).
+    variance : ndarray, shape (N,)
+        ``g_k^T Sigma_d g_k / s0^2``; sums to 1.
+
+    """
+
+    gain: np.ndarray
+    variance: np.ndarray
+
+    @property
+    def steps(self):
+        """Return N."""
+        return self.gain.size
+
+
+@dataclass(frozen=True)
+class Tables:
+    """Backward tables of one multiplier: value, cost-to-go, miss and hit probabilities."""
+
+    value: np.ndarray
+    cost: np.ndarray
+    miss: np.ndarray
+    hit: np.ndarray
+    alpha: Optional[np.ndarray]
+
+
+def _last_step(grid, variance, lam):
+    points = grid.points
+    if variance > 0.0:
+        sd = math.sqrt(variance)
+        miss, hit = ndtr(-points / sd), ndtr(points / sd)
+    else:
+        miss = (points < 0.0).astype(float)
+        hit = 1.0 - miss
+    return np.stack([lam * miss, np.zeros(grid.size), miss, hit])
+
+
+def _minimize(grid, expected, gain):
+    """
+    Return ``(value, alpha)`` of ``min_z (z - z_i)^2 / (2 b) + W(z)`` at every node.
+
+    The discrete minimum over nodes is global (W need not be convex); a parabola
+    through the minimum and its neighbours refines it, written so that b -> 0
+    stays exact (``alpha -> -W'``).
+    """
+    step = grid.step
+    span = float(expected.max() - expected.min())
+    radius = int(math.ceil(math.sqrt(2.0 * gain * span) / step)) + 1
+    padded = np.concatenate([np.full(radius + 1, expected[0]), expected,
+                             np.full(radius + 1, expected[-1])])
+    offsets = np.arange(-radius, radius + 1)
+    quadratic = (offsets * step) ** 2 / (2.0 * gain)
+    best = np.empty(grid.size, dtype=int)
+    rows = max(1, _BLOCK // offsets.size)
+    window = np.lib.stride_tricks.sliding_window_view(padded[1:-1], offsets.size)
+    for start in range(0, grid.size, rows):
+        stop = min(grid.size, start + rows)
+        best[start:stop] = np.argmin(window[start:stop] + quadratic, axis=1)
+    jump = best - radius
+    centre = np.arange(grid.size) + jump + radius + 1
+    below, middle, above = padded[centre - 1], padded[centre], padded[centre + 1]
+    curvature = below - 2.0 * middle + above
+    slope = below - above
+    distance = jump * step
+    denominator = gain * curvature + step * step
+    alpha = (distance * curvature + 0.5 * step * slope) / denominator
+    # Vertex of the parabola through the three values of the objective.
+    objective_slope = slope - 2.0 * distance * step / gain
+    objective_curvature = curvature + step * step / gain
+    value = middle + distance * distance / (2.0 * gain) - objective_slope ** 2 / (
+        8.0 * objective_curvature)
+    return value, alpha
+
+
+def backward(chain, grid, lam, keep_policy=False):
+    """
+    Solve the Bellman recursion for one multiplier and evaluate its policy.
+
+    Parameters
+    ----------
+    chain : StatisticChain
+    grid : Grid
+    lam : float
+        Multiplier of the miss indicator (>= 0).
+    keep_policy : bool
+        Keep ``alpha_k`` and the probability tables of every step.
+
+    Returns
+    -------
+    Tables
+        ``value, cost, miss, hit`` at step 0, shape (size,) (shape (N, size) for
+        the probabilities when ``keep_policy``), and ``alpha`` of shape (N, size).
+
+    """
+    steps = chain.steps
+    points = grid.points
+    alpha_table = np.zeros((steps, grid.size)) if keep_policy else None
+    miss_table = np.zeros((steps, grid.size)) if keep_policy else None
+    hit_table = np.zeros((steps, grid.size)) if keep_policy else None
+    expected = _last_step(grid, chain.variance[-1], lam)
+    for k in range(steps - 1, -1, -1):
+        if k < steps - 1:
+            expected = smooth(tables, step_kernel(chain.variance[k], grid.step))
+        gain = chain.gain[k]
+        if gain > 0.0:
+            value, alpha = _minimize(grid, expected[0], gain)
+            cost, miss, hit = cubic(grid, expected[1:], points + gain * alpha)
+            tables = np.stack([value, 0.5 * gain * alpha * alpha + cost,
+                               np.clip(miss, 0.0, 1.0), np.clip(hit, 0.0, 1.0)])
+        else:
+            alpha = np.zeros(grid.size)
+            tables = expected
+        if keep_policy:
+            alpha_table[k] = alpha
+            miss_table[k] = tables[2]
+            hit_table[k] = tables[3]
+    if keep_policy:
+        return Tables(value=tables[0], cost=tables[1], miss=miss_table, hit=hit_table,
+                      alpha=alpha_table)
+    return Tables(value=tables[0], cost=tables[1], miss=tables[2], hit=tables[3], alpha=None)
+
+
+def evaluate(chain, grid, rate, cost):
+    """
+    Evaluate a tabulated policy on the chain: expected energy, miss and hit probabilities.
+
+    Parameters
+    ----------
+    chain : StatisticChain
+    grid : Grid
+    rate : callable
+        ``rate(k)``: the normalized shift ``r_k`` at every node, shape (size,).
+    cost : callable
+        ``cost(k)``: the energy of step k at every node, shape (size,).
+
+    Returns
+    -------
+    ndarray, shape (3, size)
+        Rows: cost-to-go, miss, hit probability at step 0.
+
+    """
+    points = grid.points
+    expected = _last_step(grid, chain.variance[-1], 0.0)[1:]
+    for k in range(chain.steps - 1, -1, -1):
+        if k < chain.steps - 1:
+            expected = smooth(tables, step_kernel(chain.variance[k], grid.step))
+        moved = cubic(grid, expected, points + rate(k))
+        tables = np.stack([cost(k) + moved[0], np.clip(moved[1], 0.0, 1.0),
+                           np.clip(moved[2], 0.0, 1.0)])
+    return tables
+
+
+def at_start(grid, tables, start, spread):
+    """Values of grid functions at the start ``z0``, averaged over ``N(z0, spread)``."""
+    tables = np.atleast_2d(tables)
+    if spread > 0.0:
+        tables = smooth(tables, hat_kernel(spread, grid.step))
+    return np.array([grid.interpolate(row, start) for row in tables])
+
+
+@dataclass(frozen=True)
+class DpSolution:
+    """
+    The sampled optimum for one target on one grid.
+
+    Attributes
+    ----------
+    lam : float
+        Multiplier.
+    energy, miss, hit : float
+        The policy's expected energy and probabilities (normalized frame).
+    tables : Tables
+        With the policy when it was kept.
+    grid : Grid
+
+    """
+
+    lam: float
+    energy: float
+    miss: float
+    hit: float
+    tables: Tables
+    grid: Grid
+
+
+def solve(chain, grid, start, spread, target_miss, target_hit, lam_guess, keep_policy=False):
+    """
+    Find lambda so that the optimal policy's probability is the target, on one grid.
+
+    The root is taken on the logarithm of the smaller of the target's miss and
+    hit probabilities (tail targets keep their relative accuracy) as a function
+    of ``log lambda``, by the secant method from ``lam_guess`` (a bracketing
+    search when that fails).
+
+    Returns
+    -------
+    DpSolution
+
+    """
+    use_miss = target_miss <= target_hit
+    goal = math.log(target_miss if use_miss else target_hit)
+    last = {}
+
+    def residual(log_lam):
+        lam = math.exp(log_lam)
+        tables = backward(chain, grid, lam, keep_policy=keep_policy)
+        rows = [tables.cost, tables.miss[0] if keep_policy else tables.miss,
+                tables.hit[0] if keep_policy else tables.hit]
+        energy, miss, hit = at_start(grid, np.stack(rows), start, spread)
+        last.update(lam=lam, tables=tables, energy=float(energy), miss=float(miss),
+                    hit=float(hit))
+        probability = miss if use_miss else hit
+        if not probability > 0.0:
+            return -math.inf if use_miss else math.inf
+        return (math.log(probability) - goal) * (1.0 if use_miss else -1.0)
+
+    x0 = math.log(max(lam_guess, 1e-12))
+    x1 = x0 + SECANT_STEP
+    r0, r1 = residual(x0), residual(x1)
+    converged = False
+    for _ in range(40):
+        if not (math.isfinite(r0) and math.isfinite(r1)) or r1 == r0:
+            break
+        x0, x1 = x1, x1 - r1 * (x1 - x0) / (r1 - r0)
+        r0, r1 = r1, residual(x1)
+        if abs(r1) <= PROBABILITY_RTOL:
+            converged = True
+            break
+    if not converged:
+        low, high = x1 - 1.0, x1 + 1.0
+        while residual(low) < 0.0:
+            low -= 2.0
+        while residual(high) > 0.0:
+            high += 2.0
+        x1 = scipy.optimize.brentq(residual, low, high, xtol=1e-14, maxiter=200)
+        residual(x1)
+    return DpSolution(lam=last['lam'], energy=last['energy'], miss=last['miss'],
+                      hit=last['hit'], tables=last['tables'], grid=grid)
+
+
+@dataclass(frozen=True, eq=False)
+class FeedbackPolicy:
+    """
+    A sampled closed-loop policy: ``U_k = alpha_k(y_k) gain g_k`` with ``y_k = c_k^T x``.
+
+    ``alpha`` is tabulated on a uniform grid of ``z = sign (y - offset) / scale``
+    and interpolated linearly; commands are clipped elementwise to
+    ``[-max_command, max_command]`` when that is set.
+
+    Attributes
+    ----------
+    mode : str
+        'zoh' or 'discrete' (the metric whose cost it minimizes).
+    sample_time : float
+        dt [s].
+    grid : Grid
+    alpha : ndarray, shape (N, size)
+        Normalized multipliers (``alpha_phys = sign alpha / scale``).
+    event_probability, event_complement : ndarray, shape (N, size)
+        ``P(w^T x_N >= a | z at step k)`` under the (unclipped) policy, and 1 minus it.
+    statistic : ndarray, shape (N, n)
+        Rows ``c_k``.
+    directions : ndarray, shape (N, m)
+        Rows ``gain g_k`` (the command per unit alpha).
+    rates : ndarray, shape (N, m)
+        Rows ``B_d^T g_k`` (the shift of y per unit command).
+    weight : ndarray, shape (m, m)
+        Per-step energy weight (``dt M`` or ``M_d``).
+    offset, scale, sign : float
+        ``z = sign (y - offset) / scale``.
+    max_command : float or None
+
+    """
+
+    mode: str
+    sample_time: float
+    grid: Grid
+    alpha: np.ndarray
+    event_probability: np.ndarray
+    event_complement: np.ndarray
+    statistic: np.ndarray
+    directions: np.ndarray
+    rates: np.ndarray
+    weight: np.ndarray
+    chain: StatisticChain
+    offset: float
+    scale: float
+    sign: float
+    max_command: Optional[float] = None
+
+    @property
+    def steps(self):
+        """Return N."""
+        return self.alpha.shape[0]
+
+    def with_max_command(self, max_command):
+        """Return the same policy with its commands clipped to ``+-max_command`` (None: off)."""
+        if max_command is not None and not max_command > 0.0:
+            raise ValueError('max_command must be > 0')
+        return replace(self, max_command=max_command)
+
+    def normalized(self, k, y):
+        """``z = sign (y - offset) / scale`` of a statistic value (or array)."""
+        return self.sign * (y - self.offset) / self.scale
+
+    def statistic_at(self, k, x):
+        """Return ``y_k = c_k^T x`` for a state (n,) or states (paths, n)."""
+        return np.asarray(x, dtype=float) @ self.statistic[k]
+
+    def multiplier(self, k, y):
+        """Physical ``alpha_k(y)`` (scalar or array) from the table."""
+        z = self.normalized(k, y)
+        return self.sign * np.interp(z, self.grid.points, self.alpha[k]) / self.scale
+
+    def command(self, k, x):
+        """
+        Return the command ``U_k`` for the state estimate ``x`` at step k.
+
+        Parameters
+        ----------
+        k : int
+            Step, ``0 <= k < N``.
+        x : ndarray, shape (n,)
+
+        Returns
+        -------
+        ndarray, shape (m,)
+
+        """
+        grid = self.grid
+        y = float(self.statistic[k] @ x)
+        position = (self.sign * (y - self.offset) / self.scale - grid.start) / grid.step
+        row = self.alpha[k]
+        if position <= 0.0:
+            value = row[0]
+        elif position >= grid.size - 1:
+            value = row[-1]
+        else:
+            index = int(position)
+            low = row[index]
+            value = low + (position - index) * (row[index + 1] - low)
+        u = (self.sign * value / self.scale) * self.directions[k]
+        if self.max_command is not None:
+            u = np.clip(u, -self.max_command, self.max_command)
+        return u
+
+    def commands(self, k, states):
+        """Vectorized :meth:`command`: states (paths, n) -> commands (paths, m)."""
+        alpha = self.multiplier(k, self.statistic_at(k, states))
+        u = alpha[:, np.newaxis] * self.directions[k]
+        if self.max_command is not None:
+            u = np.clip(u, -self.max_command, self.max_command)
+        return u
+
+    def success_probability(self, k, x):
+        """
+        Return ``P(w^T x_N >= a | y_k)`` under the (unclipped) policy, and its complement.
+
+        Parameters
+        ----------
+        k : int
+            Step, ``0 <= k < N`` (before the command of step k).
+        x : ndarray, shape (n,) or (paths, n)
+
+        Returns
+        -------
+        (probability, complement)
+
+        """
+        z = self.normalized(k, self.statistic_at(k, x))
+        return (np.interp(z, self.grid.points, self.event_probability[k]),
+                np.interp(z, self.grid.points, self.event_complement[k]))
+
+    def _node_commands(self, k):
+        """Commands at every grid node of step k, shape (size, m)."""
+        alpha = self.sign * self.alpha[k] / self.scale
+        u = alpha[:, np.newaxis] * self.directions[k]
+        if self.max_command is not None:
+            u = np.clip(u, -self.max_command, self.max_command)
+        return u
+
+    def evaluate(self, start, spread=0.0):
+        """
+        Expected energy and event probability of the policy as executed (clipping included).
+
+        Parameters
+        ----------
+        start : float
+            Normalized start ``z_0``.
+        spread : float
+            Normalized variance of ``z_0`` (random initial state).
+
+        Returns
+        -------
+        (energy, probability, complement)
+
+        """
+        def rate(k):
+            return self.sign * (self._node_commands(k) @ self.rates[k]) / self.scale
+
+        def cost(k):
+            u = self._node_commands(k)
+            return 0.5 * np.einsum('gi,ij,gj->g', u, self.weight, u)
+
+        tables = evaluate(self.chain, self.grid, rate, cost)
+        energy, miss, hit = at_start(self.grid, tables, start, spread)
+        if self.sign > 0:
+            return float(energy), float(hit), float(miss)
+        return float(energy), float(miss), float(hit)

@@ -1,0 +1,233 @@
+"""
+The energy-probability trade-off of open-loop and feedback control, vectorized.
+
+For arrays of targets (p1 or q1) or of energy budgets it returns both curves:
+the open-loop ``E = (z1 - z0)^2 / (2 R^2)`` and the continuous feedback
+optimum.  With constant kappa and a deterministic x0 the feedback curve is
+``kappa kl(p1 || p0)`` in closed form; otherwise one HJB solve per level
+carries a whole family of multipliers (rows of the same grid), which traces
+the curve parametrically: each multiplier lambda gives a point
+``(q(lambda), V(lambda) - lambda q(lambda))`` (the policy's miss probability
+and energy); a cubic spline in ``log q`` gives each target's energy on each
+level, extrapolated over the levels like a single query.
+"""
+
+from dataclasses import dataclass
+import math
+from typing import Optional
+
+import numpy as np
+import scipy.interpolate
+from scipy.special import ndtr, ndtri
+
+from . import feedback_hjb
+from .equality import Probability
+from .feedback import _frame, _reachable, kappa_range
+from .model import ModelError, numbers
+from .results import Record
+
+__all__ = ['kl_array', 'TradeoffResult', 'tradeoff']
+
+#: Multipliers of the parametric family per direction, and of the scan that places it.
+FAMILY = 24
+SCAN = 49
+_SQRT2 = math.sqrt(2.0)
+
+
+def _g(x):
+    small = np.abs(x) < 0.1
+    series = np.zeros_like(x)
+    for k in range(2, 24):
+        series += (-1.0) ** k * np.where(small, x, 0.0) ** k / (k * (k - 1))
+    with np.errstate(divide='ignore', invalid='ignore'):
+        direct = np.where(x <= -1.0, 1.0, (1.0 + x) * np.log1p(np.maximum(x, -1.0)) - x)
+    return np.where(small, series, direct)
+
+
+def kl_array(p1, q1, p0, q0):
+    """Vectorized :func:`binary_kl` for arrays ``p1, q1`` against scalars ``p0, q0``."""
+    p1, q1 = np.asarray(p1, dtype=float), np.asarray(q1, dtype=float)
+    delta = np.where(p1 < 0.5, p1 - p0, q0 - q1)
+    return p0 * _g(delta / p0) + q0 * _g(-delta / q0)
+
+
+@dataclass(frozen=True)
+class TradeoffResult(Record):
+    """
+    Open-loop and feedback energies of many targets, or probabilities of many budgets.
+
+    Given targets: ``p1, q1`` and the energies ``e_open``, ``e_feedback`` and the
+    floor ``kl``.  Given budgets (``energy``): the highest probability each
+    control reaches, ``p1_open`` / ``q1_open`` and ``p1_feedback`` / ``q1_feedback``.
+    """
+
+    p0: float
+    q0: float
+    kappa_min: float
+    kappa_max: float
+    method: str
+    p1: Optional[np.ndarray] = None
+    q1: Optional[np.ndarray] = None
+    e_open: Optional[np.ndarray] = None
+    e_feedback: Optional[np.ndarray] = None
+    kl: Optional[np.ndarray] = None
+    energy: Optional[np.ndarray] = None
+    p1_open: Optional[np.ndarray] = None
+    q1_open: Optional[np.ndarray] = None
+    p1_feedback: Optional[np.ndarray] = None
+    q1_feedback: Optional[np.ndarray] = None
+
+
+def _array(field, values):
+    array = np.atleast_1d(numbers(field, values)).astype(float).ravel()
+    if array.size == 0 or not np.isfinite(array).all():
+        raise ModelError(field, 'expected a nonempty list of finite numbers')
+    return array
+
+
+def _family(prof, frame, grid, low_miss, high_miss, high_energy=0.0):
+    """
+    Multipliers whose misses cover ``[low_miss, high_miss]`` and energies reach ``high_energy``.
+
+    A broad geometric scan on the coarsest level picks the range; the family is
+    :data:`FAMILY` multipliers spaced geometrically over it.
+    """
+    coarse = prof.coarsened(feedback_hjb.LEVELS[-1] // feedback_hjb.LEVELS[0])
+    theta = float((prof.gain / prof.noise).max())
+    scan = np.geomspace(1e-6 / theta, 1e10 / theta, SCAN)
+    value, miss, _ = feedback_hjb.cole_hopf(coarse, grid, scan, frame.start, frame.spread)
+    energy = value - scan * miss
+    above = np.flatnonzero(miss >= high_miss)
+    low = scan[max(int(above[-1]) - 1, 0)] if above.size else scan[0]
+    covered = np.flatnonzero((miss <= low_miss) & (energy >= high_energy))
+    if not covered.size:
+        raise ModelError('p1', 'a target or budget lies beyond the range of the HJB '
+                         'solver (multipliers up to 1e10 kappa_min)')
+    high = scan[min(int(covered[0]) + 1, SCAN - 1)]
+    return np.geomspace(low, high, FAMILY)
+
+
+def _curve(prof, frame, grid, lams, level):
+    """Points ``(log miss, energy)`` of the family on one level, by increasing miss."""
+    coarse = prof.coarsened(feedback_hjb.LEVELS[-1] // level)
+    value, miss, _ = feedback_hjb.cole_hopf(coarse, grid, lams, frame.start, frame.spread)
+    energy = value - lams * miss
+    order = np.argsort(miss)
+    log_miss, energy = np.log(np.maximum(miss[order], 1e-300)), energy[order]
+    keep = np.concatenate([[True], np.diff(log_miss) > 0])
+    return log_miss[keep], energy[keep]
+
+
+def _hjb_energies(prof, frame, target_miss):
+    grid = feedback_hjb.hjb_grid(prof, frame.start, frame.spread)
+    lams = _family(prof, frame, grid, float(target_miss.min()), float(target_miss.max()))
+    levels = []
+    for level in feedback_hjb.LEVELS:
+        log_miss, energy = _curve(prof, frame, grid, lams, level)
+        spline = scipy.interpolate.CubicSpline(log_miss, energy)
+        levels.append(spline(np.log(target_miss)))
+    return levels[2] + (levels[2] - levels[1]) / 3.0
+
+
+def _hjb_reach(prof, frame, budgets):
+    """Normalized miss probability reached by each budget (finest level, interpolated)."""
+    grid = feedback_hjb.hjb_grid(prof, frame.start, frame.spread)
+    lams = _family(prof, frame, grid, frame.base.q, frame.base.q, float(budgets.max()))
+    log_miss, energy = _curve(prof, frame, grid, lams, feedback_hjb.LEVELS[-1])
+    order = np.argsort(energy)
+    energy, log_miss = energy[order], log_miss[order]
+    keep = np.concatenate([[True], np.diff(energy) > 0])
+    curve = scipy.interpolate.PchipInterpolator(energy[keep], log_miss[keep])
+    inside = np.clip(budgets, energy[keep][0], energy[keep][-1])
+    return np.where(budgets <= 0.0, frame.base.q, np.exp(curve(inside)))
+
+
+def tradeoff(model, effort, horizon_gramians, base, w=None, p1=None, q1=None, energy=None):
+    """
+    Open-loop and feedback trade-off for arrays of targets or of budgets (one call).
+
+    Parameters
+    ----------
+    model : Model
+    effort : EffortFactor
+    horizon_gramians : HorizonGramians
+    base : Probability
+        The baseline p0.
+    w : ndarray, shape (n,), optional
+    p1, q1 : array_like, optional
+        Targets (or their complements); exactly one of p1, q1, energy is given.
+    energy : array_like, optional
+        Budgets >= 0: the highest probability each reaches.
+
+    Returns
+    -------
+    TradeoffResult
+
+    """
+    given = [name for name, value in (('p1', p1), ('q1', q1), ('energy', energy))
+             if value is not None]
+    if len(given) != 1:
+        raise ModelError('p1', 'give exactly one of the arrays p1, q1 or energy')
+    w = model.w if w is None else np.asarray(w, dtype=float)
+    if not _reachable(horizon_gramians, w):
+        raise ModelError('w', 'direction w is not reachable on the horizon')
+    kappas = kappa_range(model.A, model.Sigma, effort.gram_weight, w, horizon_gramians.horizon)
+    closed = kappas.constant and not (model.P0 is not None)
+    frame = _frame(model, horizon_gramians, Probability.from_z(1.0), base, w)
+    r2 = float(w @ horizon_gramians.W @ w) / (frame.scale ** 2 * (1.0 + frame.spread))
+    prof = None if closed else feedback_hjb.profile(model.A, model.Sigma, effort.gram_weight,
+                                                    w, horizon_gramians.horizon)
+    common = dict(p0=base.p, q0=base.q, kappa_min=kappas.kappa_min,
+                  kappa_max=kappas.kappa_max, method='closed_form' if closed else 'hjb')
+    if energy is not None:
+        budgets = _array('energy', energy)
+        if (budgets < 0).any():
+            raise ModelError('energy', 'every budget must be >= 0')
+        shift = np.sqrt(2.0 * budgets * r2)
+        if closed:
+            reach = _closed_reach(kappas.kappa_min, base, budgets)
+        else:
+            up = _frame(model, horizon_gramians, Probability.from_z(base.z + 1.0), base, w)
+            reach = _hjb_reach(prof, up, budgets)
+        return TradeoffResult(energy=budgets, p1_open=ndtr(base.z + shift),
+                              q1_open=ndtr(-base.z - shift), p1_feedback=1.0 - reach,
+                              q1_feedback=reach, **common)
+    if p1 is not None:
+        targets_p = _array('p1', p1)
+        targets_q = 1.0 - targets_p
+    else:
+        targets_q = _array('q1', q1)
+        targets_p = 1.0 - targets_q
+    if ((targets_p <= 0) | (targets_p >= 1) | (targets_q <= 0) | (targets_q >= 1)).any():
+        raise ModelError(given[0], 'every probability must lie strictly between 0 and 1')
+    z1 = np.where(targets_p < 0.5, ndtri(targets_p), -ndtri(targets_q))
+    e_open = 0.5 * (z1 - base.z) ** 2 / r2
+    kl = kl_array(targets_p, targets_q, base.p, base.q)
+    if closed:
+        e_feedback = kappas.kappa_min * kl
+    else:
+        e_feedback = np.zeros_like(kl)
+        up = targets_p > base.p
+        for mask, sample in ((up, Probability.from_z(base.z + 1.0)),
+                             (~up & (targets_p < base.p), Probability.from_z(base.z - 1.0))):
+            if not mask.any():
+                continue
+            frame = _frame(model, horizon_gramians, sample, base, w)
+            miss = targets_q[mask] if frame.sign > 0 else targets_p[mask]
+            e_feedback[mask] = _hjb_energies(prof, frame, miss)
+    return TradeoffResult(p1=targets_p, q1=targets_q, e_open=e_open, e_feedback=e_feedback,
+                          kl=kl, **common)
+
+
+def _closed_reach(kappa, base, budgets):
+    """Miss probability ``q`` with ``kappa kl(1 - q || p0) = E``, by bisection in z."""
+    low = np.full(budgets.shape, base.z)
+    high = np.full(budgets.shape, base.z + 40.0)
+    for _ in range(200):
+        middle = 0.5 * (low + high)
+        value = kappa * kl_array(ndtr(middle), ndtr(-middle), base.p, base.q)
+        above = value > budgets
+        high = np.where(above, middle, high)
+        low = np.where(above, low, middle)
+    return ndtr(-0.5 * (low + high))
+
