@@ -76,6 +76,7 @@ def binary_kl(target, base):
     Parameters
     ----------
     target, base : Probability
+        p1 and p0.
 
     Returns
     -------
@@ -137,7 +138,7 @@ class Frame:
 
 @dataclass(frozen=True)
 class KappaRange:
-    """``kappa_min``, ``kappa_max`` of ``kappa(t) = sigma^2 / b`` on ``[0, T]`` (inf where b = 0)."""
+    """``kappa_min``, ``kappa_max`` of ``kappa(t) = sigma^2 / b`` on ``[0, T]`` (inf: b = 0)."""
 
     kappa_min: float
     kappa_max: float
@@ -156,10 +157,13 @@ def kappa_profile(A, Sigma, gram_weight, w, horizon, times):
     Parameters
     ----------
     A, Sigma : ndarray, shape (n, n)
+        Drift and diffusion of the plant.
     gram_weight : ndarray, shape (n, n)
         ``B M^+ B^T`` (or ``B R^-1 B^T``).
     w : ndarray, shape (n,)
+        Event normal.
     horizon : float
+        T [s].
     times : array_like, shape (K,)
         Times t in ``[0, T]`` [s].
 
@@ -215,7 +219,7 @@ def kappa_range(A, Sigma, gram_weight, w, horizon, points=KAPPA_POINTS):
 
 def sampled_chain(sampled, effort, w, mode):
     """
-    The chain of the predicted statistic under one sampled metric.
+    Return the chain of the predicted statistic under one sampled metric.
 
     Parameters
     ----------
@@ -224,7 +228,9 @@ def sampled_chain(sampled, effort, w, mode):
     effort : EffortFactor
         The plant's effort factor (``M`` or ``R``).
     w : ndarray, shape (n,)
+        Event normal.
     mode : {'zoh', 'discrete'}
+        The energy metric.
 
     Returns
     -------
@@ -330,11 +336,15 @@ def _reachable(horizon_gramians, w):
     return form > floor / 1e-6
 
 
+def _log_ratio(target, base):
+    """``log(p1/p0) - log(q1/q0)``: lambda / kappa of the constant-kappa optimum."""
+    return (math.log(target.p) - math.log(base.p)) - (math.log(target.q) - math.log(base.q))
+
+
 def _continuous(model, effort, horizon, w, frame, kappas, kl):
     """Return (energy, error, lam, method) of the continuous optimum."""
     target, base = frame.target, frame.base
-    log_ratio = (math.log(target.p) - math.log(base.p)) - (math.log(target.q)
-                                                             - math.log(base.q))
+    log_ratio = _log_ratio(target, base)
     if kappas.constant and frame.spread == 0.0:
         return kappas.kappa_min * kl, 0.0, kappas.kappa_min * log_ratio, 'closed_form'
     if kappas.constant:
@@ -358,7 +368,7 @@ def _continuous(model, effort, horizon, w, frame, kappas, kl):
 def sampled_optimum(sampled, effort, w, frame, mode, lam_guess=None, grid_step=DP_STEP,
                     keep_policy=True):
     """
-    The sampled closed-loop optimum of one metric and its policy.
+    Return the sampled closed-loop optimum of one metric and its policy.
 
     Returns
     -------
@@ -380,8 +390,7 @@ def sampled_optimum(sampled, effort, w, frame, mode, lam_guess=None, grid_step=D
                          f'{fine.size} grid nodes exceeds {feedback_dp.MAX_TABLE} entries; '
                          'use a longer sample time')
     coarse = Grid(start=fine.start, step=2.0 * fine.step, size=(fine.size + 1) // 2)
-    log_ratio = (math.log(target.p) - math.log(base.p)) - (math.log(target.q)
-                                                             - math.log(base.q))
+    log_ratio = _log_ratio(target, base)
     if lam_guess is None:
         lam_guess = log_ratio / max(float(chain.gain.sum()), np.finfo(float).tiny)
     rough = feedback_dp.solve(chain, coarse, frame.start, frame.spread, target.q, target.p,
@@ -449,10 +458,10 @@ def closed_loop(model, effort, horizon_gramians, target, base, w=None, sampled=N
     kl = binary_kl(target, base)
     kappas = kappa_range(model.A, model.Sigma, effort.gram_weight, w, horizon)
     floor = kl if model.R is None else kappas.kappa_min * kl
-    common = dict(kl_floor=floor, kl_divergence=kl, kappa_min=kappas.kappa_min,
-                  kappa_max=kappas.kappa_max, kappa_constant=kappas.constant,
-                  p0=base.p, q0=base.q, p1=target.p, q1=target.q, horizon=horizon,
-                  max_command=max_command)
+    common = {'kl_floor': floor, 'kl_divergence': kl, 'kappa_min': kappas.kappa_min,
+              'kappa_max': kappas.kappa_max, 'kappa_constant': kappas.constant,
+              'p0': base.p, 'q0': base.q, 'p1': target.p, 'q1': target.q,
+              'horizon': horizon, 'max_command': max_command}
     if gap == 0.0 or not _reachable(horizon_gramians, w):
         energy = 0.0 if gap == 0.0 else math.inf
         reason = '' if gap == 0.0 else 'direction w is not reachable on the horizon'

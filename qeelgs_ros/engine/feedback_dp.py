@@ -132,7 +132,9 @@ def backward(chain, grid, lam, keep_policy=False):
     Parameters
     ----------
     chain : StatisticChain
+        The normalized chain.
     grid : Grid
+        The y-grid (normalized).
     lam : float
         Multiplier of the miss indicator (>= 0).
     keep_policy : bool
@@ -152,8 +154,6 @@ def backward(chain, grid, lam, keep_policy=False):
     hit_table = np.zeros((steps, grid.size)) if keep_policy else None
     expected = _last_step(grid, chain.variance[-1], lam)
     for k in range(steps - 1, -1, -1):
-        if k < steps - 1:
-            expected = smooth(tables, step_kernel(chain.variance[k], grid.step))
         gain = chain.gain[k]
         if gain > 0.0:
             value, alpha = _minimize(grid, expected[0], gain)
@@ -167,6 +167,8 @@ def backward(chain, grid, lam, keep_policy=False):
             alpha_table[k] = alpha
             miss_table[k] = tables[2]
             hit_table[k] = tables[3]
+        if k > 0:
+            expected = smooth(tables, step_kernel(chain.variance[k - 1], grid.step))
     if keep_policy:
         return Tables(value=tables[0], cost=tables[1], miss=miss_table, hit=hit_table,
                       alpha=alpha_table)
@@ -180,7 +182,9 @@ def evaluate(chain, grid, rate, cost):
     Parameters
     ----------
     chain : StatisticChain
+        The normalized chain.
     grid : Grid
+        The policy's grid.
     rate : callable
         ``rate(k)``: the normalized shift ``r_k`` at every node, shape (size,).
     cost : callable
@@ -195,11 +199,11 @@ def evaluate(chain, grid, rate, cost):
     points = grid.points
     expected = _last_step(grid, chain.variance[-1], 0.0)[1:]
     for k in range(chain.steps - 1, -1, -1):
-        if k < chain.steps - 1:
-            expected = smooth(tables, step_kernel(chain.variance[k], grid.step))
         moved = cubic(grid, expected, points + rate(k))
         tables = np.stack([cost(k) + moved[0], np.clip(moved[1], 0.0, 1.0),
                            np.clip(moved[2], 0.0, 1.0)])
+        if k > 0:
+            expected = smooth(tables, step_kernel(chain.variance[k - 1], grid.step))
     return tables
 
 
@@ -374,6 +378,7 @@ class FeedbackPolicy:
         k : int
             Step, ``0 <= k < N``.
         x : ndarray, shape (n,)
+            State estimate at step k.
 
         Returns
         -------
@@ -398,7 +403,7 @@ class FeedbackPolicy:
         return u
 
     def commands(self, k, states):
-        """Vectorized :meth:`command`: states (paths, n) -> commands (paths, m)."""
+        """Return the commands of many states at step k: (paths, n) -> (paths, m)."""
         alpha = self.multiplier(k, self.statistic_at(k, states))
         u = alpha[:, np.newaxis] * self.directions[k]
         if self.max_command is not None:
@@ -414,6 +419,7 @@ class FeedbackPolicy:
         k : int
             Step, ``0 <= k < N`` (before the command of step k).
         x : ndarray, shape (n,) or (paths, n)
+            State estimate(s).
 
         Returns
         -------
@@ -434,7 +440,7 @@ class FeedbackPolicy:
 
     def evaluate(self, start, spread=0.0):
         """
-        Expected energy and event probability of the policy as executed (clipping included).
+        Return the expected energy and event probability of the policy (clipping included).
 
         Parameters
         ----------

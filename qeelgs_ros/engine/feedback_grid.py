@@ -127,7 +127,7 @@ def gaussian_kernel(variance, step):
 
 
 def step_kernel(variance, step):
-    """The kernel of one Gaussian step: sampled when it is resolved, else the hat kernel."""
+    """Return the kernel of one Gaussian step: sampled when it is resolved, else the hat kernel."""
     if variance >= (SAMPLED_RESOLUTION * step) ** 2:
         return gaussian_kernel(variance, step)
     return hat_kernel(variance, step)
@@ -140,9 +140,11 @@ def cubic(grid, values, z):
     Parameters
     ----------
     grid : Grid
+        The grid of ``values``.
     values : ndarray, shape (rows, size)
         Extended by their end values.
     z : ndarray, shape (size,)
+        Where to interpolate.
 
     Returns
     -------
@@ -173,6 +175,7 @@ def smooth(values, kernel):
     Parameters
     ----------
     values : ndarray, shape (rows, size)
+        Grid functions.
     kernel : ndarray, shape (2 J + 1,)
         From :func:`step_kernel`, :func:`hat_kernel` or :func:`gaussian_kernel`.
 
@@ -205,7 +208,9 @@ def spectral_smooth(values, grid, variance):
     Parameters
     ----------
     values : ndarray, shape (rows, size)
+        Grid functions, smooth on the scale of the grid.
     grid : Grid
+        Their grid.
     variance : float
         v >= 0 [normalized units squared].
 

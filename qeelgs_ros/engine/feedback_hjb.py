@@ -92,7 +92,7 @@ def profile(A, Sigma, gram_weight, w, horizon, steps=LEVELS[-1], grading=GRADING
 
 
 def _first_slices(noise, step):
-    """Number of leading slices merged so that the first is resolved by the grid."""
+    """Return how many leading slices are merged so that the first is resolved by the grid."""
     needed = (RESOLUTION * step) ** 2
     return int(np.searchsorted(np.cumsum(noise), needed)) + 1
 
@@ -104,7 +104,9 @@ def cole_hopf(prof, grid, lams, start, spread):
     Parameters
     ----------
     prof : Profile
+        The slices.
     grid : Grid
+        From :func:`hjb_grid`.
     lams : ndarray, shape (L,)
         Multipliers (``theta lambda`` must stay below about 700).
     start : float
@@ -166,7 +168,7 @@ def cole_hopf(prof, grid, lams, start, spread):
 
 
 def hjb_grid(prof, start, spread):
-    """The HJB's grid: spacing resolving the first slice of ``prof``, covering start and 0."""
+    """Return the HJB's grid: its spacing resolves the first slice; it covers start and 0."""
     step = min(HJB_STEP, max(MIN_HJB_STEP, math.sqrt(prof.noise[0]) / RESOLUTION))
     margin = 9.0 + 6.0 * math.sqrt(spread)
     return Grid.covering(min(start, 0.0), max(start, 0.0), step=step, margin=margin,
@@ -222,7 +224,7 @@ def _residual(evaluate, target_miss, target_hit):
 
 def continuous_optimum(prof, start, spread, target_miss, target_hit, lam_guess):
     """
-    The continuous closed-loop minimum energy with its error estimate.
+    Return the continuous closed-loop minimum energy with its error estimate.
 
     Parameters
     ----------
@@ -259,7 +261,7 @@ def continuous_optimum(prof, start, spread, target_miss, target_hit, lam_guess):
 
 def h_transform_multiplier(kappa, target, base, remaining, z):
     """
-    The constant-kappa optimal multiplier ``alpha = kappa d/dz log h`` (normalized units).
+    Return the constant-kappa optimal multiplier ``alpha = kappa d/dz log h`` (normalized).
 
     ``h(z) = (p1/p0) Phi(z/s) + (q1/q0) Phi(-z/s)`` with ``s^2 = remaining``;
     written with Mills ratios so that tails neither under- nor overflow.
@@ -267,6 +269,7 @@ def h_transform_multiplier(kappa, target, base, remaining, z):
     Parameters
     ----------
     kappa : float
+        The constant ``sigma^2 / b``.
     target, base : Probability
         In the normalized frame (event ``z_T >= 0``).
     remaining : float or ndarray

@@ -108,7 +108,7 @@ def _family(prof, frame, grid, low_miss, high_miss, high_energy=0.0):
 
 
 def _curve(prof, frame, grid, lams, level):
-    """Points ``(log miss, energy)`` of the family on one level, by increasing miss."""
+    """Return the points ``(log miss, energy)`` of the family on one level, by increasing miss."""
     coarse = prof.coarsened(feedback_hjb.LEVELS[-1] // level)
     value, miss, _ = feedback_hjb.cole_hopf(coarse, grid, lams, frame.start, frame.spread)
     energy = value - lams * miss
@@ -130,7 +130,7 @@ def _hjb_energies(prof, frame, target_miss):
 
 
 def _hjb_reach(prof, frame, budgets):
-    """Normalized miss probability reached by each budget (finest level, interpolated)."""
+    """Return the normalized miss probability each budget reaches (finest level)."""
     grid = feedback_hjb.hjb_grid(prof, frame.start, frame.spread)
     lams = _family(prof, frame, grid, frame.base.q, frame.base.q, float(budgets.max()))
     log_miss, energy = _curve(prof, frame, grid, lams, feedback_hjb.LEVELS[-1])
@@ -149,11 +149,15 @@ def tradeoff(model, effort, horizon_gramians, base, w=None, p1=None, q1=None, en
     Parameters
     ----------
     model : Model
+        The plant.
     effort : EffortFactor
+        ``GramianCache.effort``.
     horizon_gramians : HorizonGramians
+        ``GramianCache.horizon(T)``.
     base : Probability
         The baseline p0.
     w : ndarray, shape (n,), optional
+        Event normal; the model's by default.
     p1, q1 : array_like, optional
         Targets (or their complements); exactly one of p1, q1, energy is given.
     energy : array_like, optional
@@ -177,8 +181,8 @@ def tradeoff(model, effort, horizon_gramians, base, w=None, p1=None, q1=None, en
     r2 = float(w @ horizon_gramians.W @ w) / (frame.scale ** 2 * (1.0 + frame.spread))
     prof = None if closed else feedback_hjb.profile(model.A, model.Sigma, effort.gram_weight,
                                                     w, horizon_gramians.horizon)
-    common = dict(p0=base.p, q0=base.q, kappa_min=kappas.kappa_min,
-                  kappa_max=kappas.kappa_max, method='closed_form' if closed else 'hjb')
+    common = {'p0': base.p, 'q0': base.q, 'kappa_min': kappas.kappa_min,
+              'kappa_max': kappas.kappa_max, 'method': 'closed_form' if closed else 'hjb'}
     if energy is not None:
         budgets = _array('energy', energy)
         if (budgets < 0).any():
@@ -230,4 +234,3 @@ def _closed_reach(kappa, base, budgets):
         high = np.where(above, middle, high)
         low = np.where(above, low, middle)
     return ndtr(-0.5 * (low + high))
-

@@ -14,8 +14,8 @@ import math
 from hypothesis import given, HealthCheck, settings, strategies as st
 import numpy as np
 import pytest
-from qeelgs_ros.engine import Model, ModelError, Solver
 from qeelgs_ros.engine import feedback_hjb
+from qeelgs_ros.engine import Model, ModelError, Solver
 from qeelgs_ros.engine.equality import Probability, resolve
 from qeelgs_ros.engine.feedback import binary_kl, closed_loop, kappa_profile, kappa_range
 from qeelgs_ros.engine.feedback_tradeoff import tradeoff
@@ -51,7 +51,7 @@ def kappa_varying(**extra):
 
 
 def planar(**extra):
-    """A damped planar base: 4 states, 2 inputs, noise mostly on the velocities."""
+    """Return a damped planar base: 4 states, 2 inputs, noise mostly on the velocities."""
     A = np.array([[0, 1, 0, 0], [0, -0.4, 0, 0], [0, 0, 0, 1], [0, 0, 0, -0.8]], dtype=float)
     B = np.array([[0, 0], [1, 0.2], [0, 0], [0.1, 1]], dtype=float)
     Sigma = np.diag([0.02, 0.2, 0.03, 0.3])
@@ -60,7 +60,7 @@ def planar(**extra):
 
 
 def baseline(solver):
-    """The model's own baseline p0 as a :class:`Probability` (from the quantile)."""
+    """Return the model's own baseline p0 as a :class:`Probability` (from the quantile)."""
     result = solver.min_energy(p1=0.5)
     z0 = norm.ppf(result.p0) if result.p0 <= 0.5 else -norm.ppf(result.q0)
     return Probability.from_z(z0)
@@ -84,9 +84,9 @@ def _probability(p=None, q=None):
 
 # -- the binary divergence and the h-transform, against 50 digits -----------------------------
 
-KL_CASES = [dict(p1=0.9, p0=0.7), dict(p1=0.2, p0=0.7), dict(q1=1e-6, p0=0.7),
-            dict(q1=1e-12, q0=1e-3), dict(p1=1e-9, p0=0.5), dict(p1=0.5 + 1e-9, p0=0.5),
-            dict(q1=0.3 - 1e-12, q0=0.3)]
+KL_CASES = [{'p1': 0.9, 'p0': 0.7}, {'p1': 0.2, 'p0': 0.7}, {'q1': 1e-6, 'p0': 0.7},
+            {'q1': 1e-12, 'q0': 1e-3}, {'p1': 1e-9, 'p0': 0.5}, {'p1': 0.5 + 1e-9, 'p0': 0.5},
+            {'q1': 0.3 - 1e-12, 'q0': 0.3}]
 
 
 @pytest.mark.parametrize('case', KL_CASES)
@@ -97,8 +97,8 @@ def test_binary_kl_matches_50_digits(case):
     assert binary_kl(target, base) == pytest.approx(float(expected), rel=1e-12, abs=0)
 
 
-@pytest.mark.parametrize('case', [dict(p1=0.9, p0=0.7), dict(q1=1e-6, p0=0.7),
-                                  dict(p1=0.2, p0=0.7)])
+@pytest.mark.parametrize('case', [{'p1': 0.9, 'p0': 0.7}, {'q1': 1e-6, 'p0': 0.7},
+                                  {'p1': 0.2, 'p0': 0.7}])
 @pytest.mark.parametrize('z', [-30.0, -3.0, -0.1, 0.0, 0.7, 5.0, 30.0])
 @pytest.mark.parametrize('remaining', [1e-6, 0.3, 1.0])
 def test_h_transform_multiplier_matches_50_digits(case, z, remaining):
@@ -177,8 +177,8 @@ def _hjb(model, target, base):
     return feedback_hjb.continuous_optimum(prof, -base.z, 0.0, target.p, target.q, 1.0)
 
 
-@pytest.mark.parametrize('case', [dict(p1=0.9, p0=0.7), dict(q1=1e-6, p0=0.7),
-                                  dict(p1=0.05, p0=0.6), dict(p1=0.7, q0=1e-3)])
+@pytest.mark.parametrize('case', [{'p1': 0.9, 'p0': 0.7}, {'q1': 1e-6, 'p0': 0.7},
+                                  {'p1': 0.05, 'p0': 0.6}, {'p1': 0.7, 'q0': 1e-3}])
 @pytest.mark.parametrize('R_scale', [None, 2.5])
 def test_hjb_matches_the_closed_form_on_constant_kappa(case, R_scale):
     target = _probability(case.get('p1'), case.get('q1'))
@@ -219,11 +219,6 @@ def independent_dual(model, steps, lam, start, target_miss, step=0.02, candidate
     offsets = np.arange(-(z.size - 1), z.size) * step
     rows = np.arange(z.size)
     for k in range(steps - 1, -1, -1):
-        if k < steps - 1:
-            kernel = np.exp(-0.5 * offsets ** 2 / noise[k])
-            padded = np.concatenate([np.full(z.size - 1, value[0]), value,
-                                     np.full(z.size - 1, value[-1])])
-            expected = np.convolve(padded, kernel / kernel.sum(), mode='valid')
         spline = scipy.interpolate.CubicSpline(z, expected)
         reach = 1.05 * math.sqrt(2.0 * gain[k] * lam) + 2 * step
         shifts = np.linspace(-reach, reach, candidates)
@@ -234,6 +229,11 @@ def independent_dual(model, steps, lam, start, target_miss, step=0.02, candidate
         value = np.where(curvature > 0,
                          mid - (low - high) ** 2 / (8 * np.where(curvature > 0, curvature, 1)),
                          mid)
+        if k > 0:
+            kernel = np.exp(-0.5 * offsets ** 2 / noise[k - 1])
+            padded = np.concatenate([np.full(z.size - 1, value[0]), value,
+                                     np.full(z.size - 1, value[-1])])
+            expected = np.convolve(padded, kernel / kernel.sum(), mode='valid')
     return float(value[np.argmin(np.abs(z - start))]) - lam * target_miss
 
 
