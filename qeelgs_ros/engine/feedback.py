@@ -198,6 +198,9 @@ def kappa_range(A, Sigma, gram_weight, w, horizon, points=KAPPA_POINTS):
     step = scipy.linalg.expm(A * (horizon / (points - 1)))
     costates = adjoint_sequence(step, w, points)
     gain, noise, kappa = _forms(costates, Sigma, gram_weight)
+    if np.isfinite(kappa).all() and kappa.max() - kappa.min() <= CONSTANT_RTOL * kappa.min():
+        middle = float(np.median(kappa))
+        return KappaRange(kappa_min=middle, kappa_max=middle)
 
     def at(t):
         return float(kappa_profile(A, Sigma, gram_weight, w, horizon, [t])[2][0])
@@ -393,10 +396,12 @@ def sampled_optimum(sampled, effort, w, frame, mode, lam_guess=None, grid_step=D
     log_ratio = _log_ratio(target, base)
     if lam_guess is None:
         lam_guess = log_ratio / max(float(chain.gain.sum()), np.finfo(float).tiny)
-    rough = feedback_dp.solve(chain, coarse, frame.start, frame.spread, target.q, target.p,
-                              lam_guess)
     exact = feedback_dp.solve(chain, fine, frame.start, frame.spread, target.q, target.p,
-                              rough.lam, keep_policy=keep_policy)
+                              lam_guess, keep_policy=keep_policy)
+    # The dual V - lambda q1 is stationary in lambda: the coarse grid needs no root of its own.
+    tables = feedback_dp.backward(chain, coarse, exact.lam)
+    rough = float(feedback_dp.at_start(coarse, tables.value, frame.start, frame.spread)[0]) - (
+        exact.lam * target.q)
     policy = None
     if keep_policy:
         tables = exact.tables
@@ -407,7 +412,7 @@ def sampled_optimum(sampled, effort, w, frame, mode, lam_guess=None, grid_step=D
                                 directions=directions, rates=rates, weight=weight,
                                 chain=chain, offset=frame.offset, scale=frame.scale,
                                 sign=frame.sign)
-    return exact.energy, abs(exact.energy - rough.energy), policy
+    return exact.energy, abs(exact.energy - rough), policy
 
 
 def closed_loop(model, effort, horizon_gramians, target, base, w=None, sampled=None,

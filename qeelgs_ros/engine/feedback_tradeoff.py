@@ -30,7 +30,7 @@ __all__ = ['kl_array', 'TradeoffResult', 'tradeoff']
 
 #: Multipliers of the parametric family per direction, and of the scan that places it.
 FAMILY = 24
-SCAN = 49
+SCAN = 25
 _SQRT2 = math.sqrt(2.0)
 
 

@@ -249,7 +249,7 @@ def test_hjb_matches_an_independent_sampled_dp_extrapolated_in_dt():
     assert 1.8 < ratio < 2.2
     first = [2 * duals[1] - duals[0], 2 * duals[2] - duals[1]]
     extrapolated = (4 * first[1] - first[0]) / 3
-    assert result.e_min_feedback == pytest.approx(extrapolated, rel=3e-4)
+    assert result.e_min_feedback == pytest.approx(extrapolated, rel=3e-5)
     assert result.e_min_feedback < duals[2]
 
 
