@@ -198,6 +198,8 @@ def kappa_range(A, Sigma, gram_weight, w, horizon, points=KAPPA_POINTS):
     step = scipy.linalg.expm(A * (horizon / (points - 1)))
     costates = adjoint_sequence(step, w, points)
     gain, noise, kappa = _forms(costates, Sigma, gram_weight)
+    if not np.isfinite(kappa).any():
+        return KappaRange(kappa_min=math.inf, kappa_max=math.inf)
     if np.isfinite(kappa).all() and kappa.max() - kappa.min() <= CONSTANT_RTOL * kappa.min():
         middle = float(np.median(kappa))
         return KappaRange(kappa_min=middle, kappa_max=middle)

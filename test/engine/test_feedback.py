@@ -399,3 +399,26 @@ def test_kappa_range_is_constant_for_square_inputs():
     solver = Solver(model)
     kappas = kappa_range(model.A, model.Sigma, solver.cache.effort.gram_weight, model.w, 1.0)
     assert kappas.constant and kappas.kappa_min == pytest.approx(1.0, rel=1e-12)
+
+
+def test_random_initial_state_on_constant_kappa():
+    spread = np.diag([0.04, 0.02])
+    model = kappa_constant(P0=spread)
+    closed, solver = answer(model, p1=0.9)
+    result = closed.result
+    assert result.method == 'cole_hopf' and closed.frame.spread > 0
+    # The initial law cannot be tilted: the floor holds but is not attained.
+    assert result.kl_divergence < result.e_min_feedback < result.e_min
+    prof = feedback_hjb.profile(model.A, model.Sigma, solver.cache.effort.gram_weight,
+                                model.w, model.horizon)
+    graded = feedback_hjb.continuous_optimum(prof, closed.frame.start, closed.frame.spread,
+                                             result.q1, result.p1, 1.0)
+    assert graded.energy == pytest.approx(result.e_min_feedback, rel=1e-6)
+
+
+def test_unreachable_direction_is_an_answer():
+    model = Model.create(A=np.zeros((2, 2)), B=[[1], [0]], Sigma=np.eye(2), horizon=1.0,
+                         w=[0, 1])
+    result = answer(model, p1=0.9, p0=0.5)[0].result
+    assert not result.feasible and result.e_min_feedback == math.inf
+    assert 'not reachable' in result.reason
