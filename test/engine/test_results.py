@@ -7,7 +7,8 @@ import numpy as np
 from qeelgs_ros.engine import Model, Solver
 from qeelgs_ros.engine.results import json_safe
 
-DRONE = Model.create(A=[[0, 1], [0, 0]], B=[[0], [1]], Sigma=0.25 * np.eye(2), w=[1, 0], horizon=1.0)
+DRONE = Model.create(A=[[0, 1], [0, 0]], B=[[0], [1]], Sigma=0.25 * np.eye(2), w=[1, 0],
+                     horizon=1.0)
 
 
 def test_json_safe_turns_non_finite_numbers_into_none():
