@@ -57,6 +57,8 @@ SECTIONS = (
     ('horizon', 'bench.bench_horizon', 'Discrete horizon scaling', True),
     ('queries', 'bench.bench_queries', 'Cached queries and the trade-off sweep', True),
     ('trajectories', 'bench.bench_trajectories', 'Trajectories: optimal ZOH plans', True),
+    ('feedback', 'bench.bench_feedback', 'Closed loop: feedback query, policy lookup, trade-off',
+     False),
     ('node', 'bench.bench_node', 'ROS node', False),
     ('montecarlo', 'bench.bench_montecarlo', 'Monte Carlo validation', False),
 )
