@@ -26,6 +26,7 @@ setup(
         'console_scripts': [
             'qeelgs_node = qeelgs_ros.node.main:main',
             'qeelgs = qeelgs_ros.cli.main:main',
+            'qeelgs_plant = qeelgs_ros.node.plant_main:main',
         ],
     },
 )
