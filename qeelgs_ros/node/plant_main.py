@@ -34,22 +34,25 @@ def _spin(executor, node):
             raise
 
 
+def _refuse(reason):
+    """Report a bad start in one line; return exit code 2."""
+    sys.stderr.write(f'qeelgs_plant: error: {reason}\n')
+    rclpy.try_shutdown()
+    return 2
+
+
 def main(args=None):
     """Run the plant; return the exit code (0, or 2 for bad parameters)."""
     # The same kernels as a plant stepped offline: the states agree bit for bit.
     use_single_blas_thread()
-    argv = list(sys.argv if args is None else args)
     try:
         _init(args)
     except GONE as error:  # rcl reports unreadable parameter files here
-        sys.stderr.write(f'qeelgs_plant: error: {_init_error(error)}\n')
-        return 2
+        return _refuse(_init_error(error))
     try:
-        node = PlantNode(parameter_files(argv))
+        node = PlantNode(parameter_files(list(sys.argv if args is None else args)))
     except ModelError as error:
-        sys.stderr.write(f'qeelgs_plant: error: {error}\n')
-        rclpy.try_shutdown()
-        return 2
+        return _refuse(error)
     except KeyboardInterrupt:
         rclpy.try_shutdown()
         return 0
@@ -66,9 +69,8 @@ def main(args=None):
         logger.info(f'plant stopped: {node.summary()}')
         executor.shutdown()
         node.destroy_node()
-        rclpy.try_shutdown()
+    rclpy.try_shutdown()
     return 0
-
 
 if __name__ == '__main__':
     sys.exit(main())

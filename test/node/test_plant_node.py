@@ -247,10 +247,11 @@ def test_plant_runs_on_refuses_bad_commands_and_stops_cleanly(ros, sig):
     ({'plant.state_topic': 'bad//name'}, 'plant.state_topic: '),
     ({'plant.model_node': 'other'}, "params: {file}: no section for node 'other'"),
     ({'system.B': 'bad'}, 'system.B: '),
-], ids=['seed', 'seed-type', 'rate', 'topic', 'section', 'model'])
+    (None, 'params: give the parameter file with --ros-args --params-file FILE'),
+], ids=['seed', 'seed-type', 'rate', 'topic', 'section', 'model', 'no-file'])
 def test_bad_parameters_exit_2_with_one_line(ros, tmp_path, parameters, words):
-    params_file = DRONE
-    if 'system.B' in parameters:
+    params_file = DRONE if parameters is not None else None
+    if parameters and 'system.B' in parameters:
         bad = dict(LOOP_PARAMETERS, system=dict(LOOP_PARAMETERS['system'], B=[0.0, 1.0, 2.0]))
         params_file = str(tmp_path / 'bad.yaml')
         with open(params_file, 'w', encoding='utf-8') as stream:
@@ -267,13 +268,3 @@ def test_bad_parameters_exit_2_with_one_line(ros, tmp_path, parameters, words):
     assert len(lines) == 1 and words.format(file=params_file) in lines[0], stderr
     assert 'Traceback' not in stderr
 
-
-def test_no_parameter_file_exits_2(ros):
-    plant = PlantProcess(None)
-    try:
-        code = plant.wait()
-        stderr = plant.stderr()
-    finally:
-        plant.cleanup()
-    assert code == 2, stderr
-    assert 'qeelgs_plant: error: params: give the parameter file' in stderr
