@@ -267,4 +267,3 @@ def test_bad_parameters_exit_2_with_one_line(ros, tmp_path, parameters, words):
     lines = [line for line in stderr.splitlines() if line.startswith('qeelgs_plant: error: ')]
     assert len(lines) == 1 and words.format(file=params_file) in lines[0], stderr
     assert 'Traceback' not in stderr
-
