@@ -54,6 +54,8 @@ PLANT_PARAMETERS = {
     'plant.stop_at_horizon': (True, 'Stop (exit 0) after the step that reaches the horizon.'),
     'plant.wait_for_command': (True, 'Stay at step 0 until the first command arrives.'),
 }
+#: Shortest step period accepted [s].
+MIN_PERIOD = 1e-4
 #: Seconds to wait at the horizon for the last messages to be acknowledged.
 ACK_TIMEOUT = 10.0
 
@@ -146,6 +148,10 @@ class PlantNode(Node):
             self.destroy_node()
             raise
         self.period = self.plant.sample_time / self._values['plant.rate_scale']
+        if not self.period >= MIN_PERIOD:
+            self.destroy_node()
+            raise ModelError('plant.rate_scale', f'the step period sample_time / rate_scale = '
+                             f'{self.period:.3g} s is below {MIN_PERIOD:g} s')
         self._waiting = self._values['plant.wait_for_command']
         if self._waiting:
             self._timer = self.create_timer(self.period, self.idle_timer_callback)

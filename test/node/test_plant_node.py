@@ -244,11 +244,12 @@ def test_plant_runs_on_refuses_bad_commands_and_stops_cleanly(ros, sig):
     ({'plant.seed': -1}, 'plant.seed: must be >= 0, got -1'),
     ({'plant.seed': 'abc'}, "plant.seed: expected an integer, got 'abc'"),
     ({'plant.rate_scale': 0.0}, 'plant.rate_scale: must be finite and > 0'),
+    ({'plant.rate_scale': 1e4}, 'plant.rate_scale: the step period sample_time / rate_scale'),
     ({'plant.state_topic': 'bad//name'}, 'plant.state_topic: '),
     ({'plant.model_node': 'other'}, "params: {file}: no section for node 'other'"),
     ({'system.B': 'bad'}, 'system.B: '),
     (None, 'params: give the parameter file with --ros-args --params-file FILE'),
-], ids=['seed', 'seed-type', 'rate', 'topic', 'section', 'model', 'no-file'])
+], ids=['seed', 'seed-type', 'rate', 'fast', 'topic', 'section', 'model', 'no-file'])
 def test_bad_parameters_exit_2_with_one_line(ros, tmp_path, parameters, words):
     params_file = DRONE if parameters is not None else None
     if parameters and 'system.B' in parameters:
