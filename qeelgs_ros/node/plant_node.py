@@ -246,10 +246,10 @@ class PlantNode(Node):
 
     def status_msg(self):
         """
-        Return the status of the last step: step, time, energy, applied command, w^T x - a.
+        Return the status of the last step: step, time, energy, command, state, w^T x - a.
 
         Numbers are ``repr`` of doubles (they parse back bit for bit); ``applied``
-        is the command of the last step, comma-separated.
+        (the command of the last step) and ``state`` (x_k) are comma-separated.
         """
         plant = self.plant
         values = {
@@ -259,6 +259,7 @@ class PlantNode(Node):
             'energy': _text(plant.energy),
             'applied': ','.join(_text(u) for u in (plant.applied if plant.applied is not None
                                                    else ())),
+            'state': ','.join(_text(x) for x in plant.state),
             'rejected': str(plant.rejected),
             'event_statistic': _text(plant.event_statistic()),
         }

@@ -84,9 +84,13 @@ def status_values(msg):
     return {kv.key: kv.value for kv in msg.values}
 
 
-def applied(msg):
-    text = status_values(msg)['applied']
+def numbers(msg, key):
+    text = status_values(msg)[key]
     return [float(x) for x in text.split(',')] if text else []
+
+
+def applied(msg):
+    return numbers(msg, 'applied')
 
 
 def test_launch_file_declares_its_arguments_and_starts_both_executables():
@@ -183,6 +187,7 @@ def test_closed_loop_states_reach_the_node_and_every_command_is_applied(ros, loo
             assert all(np.array_equal(x, x_0) for x in received[:-10])
             for k in range(1, 11):
                 assert np.array_equal(received[-11 + k], trajectory[k]), k
+                assert numbers(stepped[k], 'state') == trajectory[k].tolist(), k
             last = status_values(stepped[10])
             assert float(last['energy']) == offline.energy
             assert float(last['event_statistic']) == offline.event_statistic()
