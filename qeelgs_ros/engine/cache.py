@@ -8,41 +8,91 @@ read them and never compute a Gramian themselves.
 """
 
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
+import math
 import threading
+from typing import Callable, Optional
 
 import numpy as np
 
-from .control import effort_factor, EffortFactor
+from .control import effort_factor, EffortFactor, noise_factor
 from .discretize import Discretization, discretize_zoh
-from .errors import ModelError
-from .gramians import discrete_gramians, doublings, gramians
+from .errors import ModelError, NumericalLimitError
+from .gramians import discrete_gramian_factors, doublings, Factor, gramian_factors
 from .model import steps_for
 from .threads import blas_threads_for
 
-__all__ = ['GramianCache', 'HorizonGramians', 'MAX_NORM_HORIZON', 'SampledGramians']
+__all__ = ['GramianCache', 'HorizonGramians', 'MAX_NORM_HORIZON', 'PERTURBATION_RUNS',
+           'SampledGramians']
 
 #: Largest ``||A||_1 * T`` accepted (about 40 doublings; beyond, the horizon is meaningless).
 MAX_NORM_HORIZON = 1e12
+#: Runs of the perturbation experiment of :attr:`HorizonGramians.perturbed`.
+PERTURBATION_RUNS = 3
+_EPS = float(np.finfo(float).eps)
+
+
+def _row_norms(matrix):
+    return np.linalg.norm(matrix, axis=1) if matrix.size else np.zeros(matrix.shape[0])
+
+
+def _displaced(factor, generator):
+    """Return ``factor`` with each row moved in a random direction by its error bound."""
+    root = factor.root
+    if not root.size:
+        return factor
+    noise = generator.standard_normal(root.shape) / math.sqrt(root.shape[1])
+    return Factor(root + factor.row_error[:, None] * noise, factor.row_error)
 
 
 @dataclass(frozen=True)
 class HorizonGramians:
-    """Continuous quantities on ``[0, T]``: ``e^{A T}``, ``V_T``, ``W_c``, ``lambda_max(W_c)``."""
+    """
+    Continuous quantities on ``[0, T]``: ``e^{A T}`` and the factors of ``V_T`` and ``W_c``.
+
+    ``V`` and ``W`` (and their largest eigenvalues) are formed from the factors
+    on first use; the queries read the factors.
+    """
 
     horizon: float
     transition: np.ndarray
-    V: np.ndarray
-    W: np.ndarray
-    V_max: float
-    W_max: float
+    V_factor: Factor
+    W_factor: Factor
     doublings: int
+    W_factor_input: Optional[Factor] = None
+    experiment: Callable[[], list] = field(default=list, repr=False, compare=False)
+
+    @cached_property
+    def perturbed(self):
+        """``(V, W)`` factors recomputed with ``e^{A tau}`` perturbed at rounding level."""
+        return self.experiment()
+
+    @cached_property
+    def V(self):
+        """``V_T``, shape (n, n)."""
+        return self.V_factor.matrix
+
+    @cached_property
+    def W(self):
+        """``W_c``, shape (n, n)."""
+        return self.W_factor.matrix
+
+    @cached_property
+    def V_max(self):
+        """``lambda_max(V_T)``."""
+        return self.V_factor.largest()
+
+    @cached_property
+    def W_max(self):
+        """``lambda_max(W_c)``."""
+        return self.W_factor.largest()
 
 
 @dataclass(frozen=True)
 class SampledGramians:
     """
-    Sampled-data quantities for (T, dt): the chain, both metrics' Gramians and gains.
+    Sampled-data quantities for (T, dt): the chain, both metrics' Gramian factors and gains.
 
     ``W_zoh`` belongs to the continuous energy of ZOH inputs (``Q = B_d M^+ B_d^T / dt``),
     ``W_discrete`` to the chain's KL (``Q = B_d M_d^+ B_d^T``); ``V_N`` equals ``V_T``.
@@ -52,16 +102,25 @@ class SampledGramians:
     chain: Discretization
     chain_effort: EffortFactor
     gain_zoh: np.ndarray
-    V_N: np.ndarray
-    W_zoh: np.ndarray
-    W_discrete: np.ndarray
-    W_zoh_max: float
-    W_discrete_max: float
+    V_N_factor: Factor
+    W_zoh_factor: Factor
+    W_discrete_factor: Factor
     doublings: int
 
+    @cached_property
+    def V_N(self):
+        """``V_N``, shape (n, n)."""
+        return self.V_N_factor.matrix
 
-def _largest_eigenvalue(matrix):
-    return float(np.linalg.eigvalsh(matrix)[-1]) if matrix.size else 0.0
+    @cached_property
+    def W_zoh(self):
+        """``W_zoh``, shape (n, n)."""
+        return self.W_zoh_factor.matrix
+
+    @cached_property
+    def W_discrete(self):
+        """``W_discrete``, shape (n, n)."""
+        return self.W_discrete_factor.matrix
 
 
 class GramianCache:
@@ -76,7 +135,8 @@ class GramianCache:
         self.A = model.A
         self.B = model.B
         self.Sigma = model.Sigma
-        self.effort = effort_factor(model.B, model.Sigma, model.R)
+        self.sigma_root = noise_factor(model.Sigma)
+        self.effort = effort_factor(model.B, model.Sigma, model.R, sigma_root=self.sigma_root)
         self._size = size
         self._lock = threading.Lock()
         self._horizons = OrderedDict()
@@ -117,46 +177,77 @@ class GramianCache:
     def _build_horizon(self, horizon):
         self._check_span(horizon)
         with np.errstate(over='ignore', invalid='ignore', under='ignore'):
-            transition, (V, W) = gramians(self.A, [self.Sigma, self.effort.gram_weight], horizon)
+            transition, (V, W) = gramian_factors(self.A, [self.sigma_root, self.effort.root],
+                                                 horizon)
         if not np.isfinite(transition).all():
-            raise ModelError('horizon', f'e^(A T) exceeds the floating-point range for '
-                             f'T = {horizon!r}; shorten the horizon')
-        if not (np.isfinite(V).all() and np.isfinite(W).all()):
+            raise NumericalLimitError('horizon', f'e^(A T) overflows for T = {horizon!r}; '
+                                      'shorten the horizon')
+        with np.errstate(over='ignore', invalid='ignore'):
+            squares = [float(np.linalg.norm(gram.root)) ** 2 for gram in (V, W)]
+        if not all(math.isfinite(square) for square in squares):
             if float(np.abs(transition).max()) > 1e10:
-                raise ModelError('horizon', f'the Gramians on [0, {horizon!r}] exceed the '
-                                 'floating-point range (growing modes of A); shorten the horizon')
-            raise ModelError('system.Sigma', f'the Gramians on [0, {horizon!r}] exceed the '
-                             'floating-point range (Sigma or B M^+ B^T is too large)')
-        V_max = _largest_eigenvalue(V)
-        if not V_max >= np.finfo(float).tiny:
-            raise ModelError('horizon', f'{horizon!r} is too short: the terminal covariance '
-                             'V_T underflows')
-        return HorizonGramians(horizon=horizon, transition=transition, V=V, W=W,
-                               V_max=V_max, W_max=_largest_eigenvalue(W),
-                               doublings=doublings(self.A, horizon))
+                raise NumericalLimitError(
+                    'horizon', f'the Gramians on [0, {horizon!r}] overflow (growing modes '
+                    'of A); shorten the horizon')
+            raise NumericalLimitError('system.Sigma', f'the Gramians on [0, {horizon!r}] '
+                                      'overflow (Sigma or B M^+ B^T is too large)')
+        grams = HorizonGramians(horizon=horizon, transition=transition, V_factor=V,
+                                W_factor=W, doublings=doublings(self.A, horizon),
+                                W_factor_input=self.effort.root,
+                                experiment=lambda: self._experiment(horizon))
+        if not np.abs(V.root).max() >= math.sqrt(np.finfo(float).tiny):
+            raise NumericalLimitError('horizon', f'{horizon!r} is too short: the terminal '
+                                      'covariance V_T underflows')
+        return grams
+
+    def _experiment(self, horizon):
+        """Return the Gramian factors of :data:`PERTURBATION_RUNS` perturbed runs (seeded)."""
+        generator = np.random.default_rng(PERTURBATION_RUNS)
+        runs = []
+        with blas_threads_for(self.A.shape[0]), np.errstate(all='ignore'):
+            for _ in range(PERTURBATION_RUNS):
+                # The weights' factors move by their own error bounds, every step by eps.
+                weights = [_displaced(factor, generator)
+                           for factor in (self.sigma_root, self.effort.root)]
+                _, pair = gramian_factors(self.A, weights, horizon, perturbation=generator)
+                runs.append(pair)
+        return runs
 
     def _build_sampled(self, horizon, sample_time):
         steps = steps_for(horizon, sample_time)
         self._check_span(horizon)
-        with np.errstate(over='ignore', invalid='ignore', under='ignore'):
+        with np.errstate(over='ignore', invalid='ignore', under='ignore', divide='ignore'):
             # N dt equals T to 1e-9 only: the chain uses dt = T / N, so that V_N is V_T.
             return self._sampled_gramians(horizon / steps, steps)
 
     def _sampled_gramians(self, sample_time, steps):
-        chain = discretize_zoh(self.A, self.B, self.Sigma, sample_time)
-        if not all(np.isfinite(x).all() for x in (chain.A_d, chain.B_d, chain.Sigma_d)):
-            raise ModelError('sample_time', 'the ZOH discretization exceeds the floating-point '
-                             'range')
-        chain_effort = effort_factor(chain.B_d, chain.Sigma_d, field='sample_time (Sigma_d)')
-        gain_zoh = self.effort.pinv @ chain.B_d.T / sample_time
-        q_zoh = chain.B_d @ gain_zoh
-        _, (V_N, W_zoh, W_discrete) = discrete_gramians(
-            chain.A_d, [chain.Sigma_d, 0.5 * (q_zoh + q_zoh.T), chain_effort.gram_weight], steps)
-        if not all(np.isfinite(x).all() for x in (V_N, W_zoh, W_discrete)):
-            raise ModelError('sample_time', 'the sampled Gramians overflow')
+        chain = discretize_zoh(self.A, self.B, self.Sigma, sample_time, self.sigma_root)
+        parts = (chain.A_d, chain.B_d, chain.Sigma_d_factor.root)
+        if not all(np.isfinite(x).all() for x in parts):
+            raise NumericalLimitError('sample_time', 'the ZOH discretization overflows')
+        try:
+            chain_effort = effort_factor(chain.B_d, None, field='sample_time (Sigma_d)',
+                                         sigma_root=chain.Sigma_d_factor,
+                                         input_error=chain.B_d_error)
+        except NumericalLimitError as error:
+            raise NumericalLimitError('sample_time', error.reason) from None
+        # B_d M^+ B_d^T = Gamma (B M^+ B^T) Gamma^T: the factor is Gamma times the continuous
+        # one, with no 1 / sigma(B) amplification for nearly dependent inputs.
+        gamma = chain.input_map
+        mapped = gamma @ self.effort.input_root
+        gain_zoh = self.effort.pinv_root @ mapped.T / sample_time
+        root = self.effort.root
+        zoh_root = gamma @ root.root / math.sqrt(sample_time)
+        absolute = np.abs(gamma)
+        zoh_error = (absolute @ root.row_error + chain.input_map_error * float(
+            np.linalg.norm(root.root)) + _EPS * (absolute @ _row_norms(root.root))) / math.sqrt(
+                sample_time)
+        _, (V_N, W_zoh, W_discrete) = discrete_gramian_factors(
+            chain.A_d, [chain.Sigma_d_factor, Factor(zoh_root, zoh_error), chain_effort.root],
+            steps)
+        if not all(np.isfinite(x.root).all() for x in (V_N, W_zoh, W_discrete)):
+            raise NumericalLimitError('sample_time', 'the sampled Gramians overflow')
         return SampledGramians(steps=steps, chain=chain, chain_effort=chain_effort,
-                               gain_zoh=gain_zoh,
-                               V_N=V_N, W_zoh=W_zoh, W_discrete=W_discrete,
-                               W_zoh_max=_largest_eigenvalue(W_zoh),
-                               W_discrete_max=_largest_eigenvalue(W_discrete),
+                               gain_zoh=gain_zoh, V_N_factor=V_N, W_zoh_factor=W_zoh,
+                               W_discrete_factor=W_discrete,
                                doublings=doublings(self.A, sample_time) + 2 * steps.bit_length())

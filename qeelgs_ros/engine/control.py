@@ -15,15 +15,18 @@ import math
 import numpy as np
 import scipy.linalg
 
-from .errors import ModelError
+from .errors import ModelError, NumericalLimitError
+from .gramians import Factor
 from .inputs import numbers
 
 __all__ = ['adjoint_sequence', 'ContinuousControl', 'effort_factor', 'EffortFactor',
-           'M_RANK_RTOL', 'zoh_sequence']
+           'input_rank', 'M_RANK_RTOL', 'noise_factor', 'quadratic_sum', 'zoh_sequence']
 
-#: Relative eigenvalue tolerance of M (so ``sqrt`` of it on the singular values of
-#: ``Sigma^{-1/2} B``) below which a direction of the input counts as free of effect.
-M_RANK_RTOL = 1e-12
+#: Relative singular-value threshold of the input matrix: a direction of range(B) counts
+#: when its singular value exceeds ``max(n, m) * eps * sigma_max(B)`` (the rule of
+#: ``numpy.linalg.matrix_rank``).  Rank is a property of B, never of the noise.
+M_RANK_RTOL = float(np.finfo(float).eps)
+_EPS = float(np.finfo(float).eps)
 #: Largest number of rows computed at once by :func:`adjoint_sequence`.
 _CHUNK_ROWS = 1 << 16
 
@@ -37,67 +40,171 @@ class EffortFactor:
     ----------
     weight : ndarray, shape (m, m)
         W itself (``M = B^T Sigma^-1 B``, or R).
+    weight_root : ndarray, shape (k, m)
+        ``G`` with ``W = G^T G`` (``L^-1 B`` with ``Sigma = L L^T``, or ``L_R^T``):
+        an energy ``1/2 u^T W u = 1/2 |G u|^2`` keeps its digits however W is conditioned.
     pinv : ndarray, shape (m, m)
-        ``W^+`` (rank-truncated at :data:`M_RANK_RTOL`).
+        ``W^+``.
+    pinv_root : ndarray, shape (m, r)
+        ``P`` with ``W^+ = P P^T``.
     gram_weight : ndarray, shape (n, n)
         ``B W^+ B^T``, symmetric PSD: the Q of the controllability Gramian.
+    root : Factor
+        Its factor, ``gram_weight = root.root root.root^T``, with row error bounds.
+    input_root : ndarray, shape (n, r)
+        ``B P``, also a factor of ``gram_weight`` (for ``B_d = Gamma B``:
+        ``B_d W^+ B_d^T = (Gamma B P)(Gamma B P)^T`` without forming ``W^+``).
     gain : ndarray, shape (m, n)
         ``W^+ B^T``.
     rank : int
-        Numerical rank of W.
+        Rank of W: the rank of B (for M), or m (for R).
 
     """
 
     weight: np.ndarray
+    weight_root: np.ndarray
     pinv: np.ndarray
+    pinv_root: np.ndarray
     gram_weight: np.ndarray
+    root: Factor
+    input_root: np.ndarray
     gain: np.ndarray
     rank: int
 
 
-def effort_factor(B, Sigma, R=None, field='system.Sigma'):
-    """
-    Build the :class:`EffortFactor` of ``M = B^T Sigma^-1 B`` (or of an SPD ``R``).
+def input_rank(singular, shape):
+    """Return the numerical rank of a matrix of this shape and these singular values."""
+    if not singular.size or not singular[0] > 0.0:
+        return 0
+    return int(np.count_nonzero(singular > max(shape) * M_RANK_RTOL * singular[0]))
 
-    With ``Sigma = L L^T`` and ``L^-1 B = U S V^T`` (rank r), ``M^+ = V S^-2 V^T``
-    and ``B M^+ B^T = (L U_r)(L U_r)^T``: PSD by construction, no inverse of M.
-    """
-    B = np.asarray(B, dtype=float)
-    if R is not None:
-        chol_r = scipy.linalg.cho_factor(R, lower=True)
-        gain = scipy.linalg.cho_solve(chol_r, B.T)
-        half = scipy.linalg.solve_triangular(chol_r[0], B.T, lower=True).T
-        pinv = scipy.linalg.cho_solve(chol_r, np.eye(R.shape[0]))
-        return EffortFactor(weight=np.array(R), pinv=0.5 * (pinv + pinv.T),
-                            gram_weight=half @ half.T, gain=gain, rank=R.shape[0])
+
+def _row_norms(matrix):
+    return np.linalg.norm(matrix, axis=1) if matrix.size else np.zeros(matrix.shape[0])
+
+
+def noise_factor(Sigma, field='system.Sigma'):
+    """Return the Cholesky :class:`Factor` of an SPD noise covariance, or raise ModelError."""
     try:
-        lower = np.linalg.cholesky(Sigma)
+        with np.errstate(over='ignore', invalid='ignore'):
+            lower = np.linalg.cholesky(Sigma)
     except np.linalg.LinAlgError:
         raise ModelError(
             field, 'is numerically singular (Cholesky factorization failed)') from None
-    whitened = scipy.linalg.solve_triangular(lower, B, lower=True)
-    try:
-        if not np.isfinite(whitened).all():
-            raise np.linalg.LinAlgError
-        left, singular, right_t = np.linalg.svd(whitened, full_matrices=False)
-    except np.linalg.LinAlgError:
-        raise ModelError('system.B', 'Sigma^{-1/2} B exceeds the floating-point range '
-                         '(B is too large for the noise level Sigma)') from None
-    cutoff = math.sqrt(M_RANK_RTOL) * (singular[0] if singular.size else 0.0)
-    rank = int(np.count_nonzero(singular > cutoff)) if singular.size and singular[0] > 0 else 0
-    with np.errstate(over='ignore', divide='ignore'):
-        representable = rank == 0 or (
-            math.isfinite(singular[0] ** 2) and math.isfinite(singular[rank - 1] ** -2.0))
-    if not representable:
-        raise ModelError('system.B', 'the effort weight B^T Sigma^-1 B is outside the '
-                         f'floating-point range (singular values of Sigma^-1/2 B from '
-                         f'{singular[rank - 1]:.3g} to {singular[0]:.3g}); rescale the input')
-    right = right_t[:rank].T
-    pinv = (right / singular[:rank] ** 2) @ right.T
-    half = lower @ left[:, :rank]
-    weight = whitened.T @ whitened
-    return EffortFactor(weight=0.5 * (weight + weight.T), pinv=pinv, gram_weight=half @ half.T,
-                        gain=pinv @ B.T, rank=rank)
+    if not np.isfinite(lower).all():
+        raise NumericalLimitError(field, 'overflows: its Cholesky factor exceeds the '
+                                  'floating-point range')
+    return Factor(lower, Sigma.shape[0] * _EPS * _row_norms(lower))
+
+
+def _weighted_effort(B, R):
+    """Return the effort factor of an SPD weight R: ``B R^-1 B^T = (B L_R^-T)(B L_R^-T)^T``."""
+    lower = np.linalg.cholesky(R)
+    inverse = scipy.linalg.solve_triangular(lower, np.eye(R.shape[0]), lower=True)
+    root = B @ inverse.T
+    # The Cholesky factor is exact for R + dR with |dR| <= eps |L||L^T|, which moves R^-1
+    # by up to eps cond(R) relative; Skeel's condition bounds the rounding of the solve.
+    skeel = float(np.abs(np.abs(inverse) @ np.abs(lower)).sum(axis=1).max())
+    values = np.linalg.eigvalsh(R)
+    skeel += float(values[-1] / values[0]) if values[0] > 0.0 else math.inf
+    pinv = inverse.T @ inverse
+    return EffortFactor(weight=np.array(R), weight_root=lower.T.copy(),
+                        pinv=0.5 * (pinv + pinv.T), pinv_root=inverse.T.copy(),
+                        gram_weight=root @ root.T,
+                        root=Factor(root, (R.shape[0] + skeel) * _EPS * _row_norms(root)),
+                        input_root=root,
+                        gain=pinv @ B.T, rank=R.shape[0])
+
+
+def effort_factor(B, Sigma, R=None, field='system.Sigma', sigma_root=None, input_error=0.0):
+    """
+    Build the :class:`EffortFactor` of ``M = B^T Sigma^-1 B`` (or of an SPD ``R``).
+
+    The rank r is decided from B alone (:func:`input_rank` on its singular
+    values).  With ``B = Q_r C`` (``Q_r`` an orthonormal basis of range(B), C of
+    full row rank), ``Sigma = L L^T`` and the QR factorization
+    ``L^-1 Q_r = U S``, the Sigma-weighted projection onto range(B) is
+
+        B M^+ B^T = Q_r (Q_r^T Sigma^-1 Q_r)^-1 Q_r^T = (Q_r S^-1)(Q_r S^-1)^T,
+
+    and ``M^+ = P P^T`` with ``P = C^+ S^-1``; nothing is cut on the spread of
+    ``L^-1 B``, whose small singular values are the cheapest inputs.  For
+    ``r = n`` the projection is the identity and ``B M^+ B^T = Sigma`` exactly.
+
+    Parameters
+    ----------
+    B : ndarray, shape (n, m)
+    Sigma : ndarray, shape (n, n)
+        SPD noise covariance rate (its Cholesky factor may be given as ``sigma_root``).
+    R : ndarray, shape (m, m), optional
+        SPD effort weight replacing M.
+    field : str
+        Field named when Sigma cannot be factored.
+    sigma_root : Factor, optional
+        Lower-triangular factor of Sigma with its row errors.
+    input_error : float
+        Bound of the error of each row of B (0 for a given B; the rounding of a
+        computed ``B_d``): range(B) is then known only to ``input_error / sigma_r(B)``.
+
+    """
+    B = np.asarray(B, dtype=float)
+    if R is not None:
+        return _weighted_effort(B, R)
+    if sigma_root is None:
+        sigma_root = noise_factor(Sigma, field)
+    lower = sigma_root.root
+    n, m = B.shape
+    with np.errstate(over='ignore', invalid='ignore', divide='ignore'):
+        whitened = scipy.linalg.solve_triangular(lower, B, lower=True)
+        weight = whitened.T @ whitened
+    if not (np.isfinite(whitened).all() and np.isfinite(weight).all()):
+        raise NumericalLimitError('system.B', 'the effort weight B^T Sigma^-1 B overflows '
+                                  '(B is too large for the noise level Sigma); rescale the input')
+    left, singular, right_t = np.linalg.svd(B, full_matrices=False)
+    rank = input_rank(singular, B.shape)
+    if rank == 0:
+        return EffortFactor(weight=0.5 * (weight + weight.T), weight_root=whitened,
+                            pinv=np.zeros((m, m)), pinv_root=np.zeros((m, 0)),
+                            gram_weight=np.zeros((n, n)),
+                            root=Factor(np.zeros((n, 0)), np.zeros(n)),
+                            input_root=np.zeros((n, 0)), gain=np.zeros((m, n)),
+                            rank=0)
+    basis = scipy.linalg.solve_triangular(lower, left[:, :rank], lower=True)
+    _, upper = np.linalg.qr(basis)
+    with np.errstate(over='ignore', divide='ignore', invalid='ignore'):
+        projected = scipy.linalg.solve_triangular(upper, left[:, :rank].T, trans='T').T
+        factor = scipy.linalg.solve_triangular(
+            upper, (right_t[:rank].T / singular[:rank]).T, trans='T').T
+        pinv = factor @ factor.T
+        gain = factor @ projected.T
+    if rank == n:
+        # range(B) is everything: B M^+ B^T = Sigma, with Sigma's own factor.
+        root = sigma_root
+    else:
+        # The subspace range(B) is known to eps sigma_1 / sigma_r; the QR of L^-1 Q_r to eps
+        # times the condition of its column-equilibrated triangle.
+        balanced = np.linalg.svd(upper / np.linalg.norm(upper, axis=0), compute_uv=False)
+        conditioning = (singular[0] / singular[rank - 1] + balanced[0] / balanced[-1]
+                        + input_error / (_EPS * singular[rank - 1]))
+        sigma_rows = _row_norms(lower)
+        # Errors of Sigma's factor carry into Q_r S^-1 (times the conditioning of the QR), errors
+        # of the rows of a computed B into Q_r = B V_r / s_r and so into Q_r S^-1.
+        with np.errstate(divide='ignore', invalid='ignore'):
+            relative = np.where(sigma_rows > 0.0, sigma_root.row_error / sigma_rows, 0.0)
+        inherited = np.hypot(float(relative.max()) * (1.0 + balanced[0] / balanced[-1])
+                             * _row_norms(projected),
+                             input_error * float(np.linalg.norm(factor, 2)))
+        root = Factor(projected, np.hypot((n + conditioning) * _EPS * _row_norms(projected),
+                                          inherited))
+    if not all(np.isfinite(x).all() for x in (root.root, pinv, gain)):
+        raise NumericalLimitError('system.B', 'the effort weight B^T Sigma^-1 B is outside '
+                                  'the floating-point range (singular values of B from '
+                                  f'{singular[rank - 1]:.3g} to {singular[0]:.3g}); rescale '
+                                  'the input')
+    return EffortFactor(weight=0.5 * (weight + weight.T), weight_root=whitened,
+                        pinv=0.5 * (pinv + pinv.T), pinv_root=factor,
+                        gram_weight=root.matrix, root=root, input_root=projected,
+                        gain=gain, rank=rank)
 
 
 def adjoint_sequence(F, seed, count):
@@ -188,7 +295,53 @@ class ContinuousControl:
         return self.beta * costates @ self.gain.T
 
 
-def zoh_sequence(A_d, B_d, gain, weight, w, shift, w_gram_w, steps):
+_SPLITTER = 134217729.0  # 2^27 + 1
+
+
+def _split(values):
+    """Return Veltkamp's split ``x = hi + lo`` with 26-bit halves (exact)."""
+    scaled = _SPLITTER * values
+    high = scaled - (scaled - values)
+    return high, values - high
+
+
+def _two_product(a, b):
+    """Return ``(p, e)`` with ``p + e = a b`` exactly (Dekker's product)."""
+    product = a * b
+    a_high, a_low = _split(a)
+    b_high, b_low = _split(b)
+    error = ((a_high * b_high - product) + a_high * b_low + a_low * b_high) + a_low * b_low
+    return product, error
+
+
+def _exact_sum(parts):
+    """Return ``(hi, lo)`` with ``hi + lo`` the sum of the float arrays to about eps^2."""
+    values = [float(x) for part in parts for x in np.ravel(part)]
+    high = math.fsum(values)
+    return high, math.fsum(values + [-high])
+
+
+def quadratic_sum(u, weight):
+    """
+    Return ``sum_k u_k^T W u_k`` of the rows of u for an exactly given W, as ``(hi, lo)``.
+
+    The Gram matrix ``u^T u`` and the products with W are formed with error-free
+    products (Dekker) and exact sums (``math.fsum``), so the result is right to
+    about eps however W is conditioned; a plain dot product loses ``eps cond(W)``.
+    """
+    m = u.shape[1]
+    parts = []
+    for i in range(m):
+        for j in range(i, m):
+            high, low = _exact_sum(_two_product(u[:, i], u[:, j]))
+            factor = weight[i, j] if i == j else weight[i, j] + weight[j, i]
+            product, error = _two_product(np.array(factor), np.array(high))
+            parts.extend([product, error, factor * low])
+    return _exact_sum(parts)
+
+
+def zoh_sequence(A_d, B_d, gain, weight_root, w, shift, w_gram_w, steps, weight=None,
+                 weight_scale=1.0):
     """
     Return the optimal sequence ``U_k = lambda gain g_k`` reaching a terminal mean shift.
 
@@ -198,8 +351,8 @@ def zoh_sequence(A_d, B_d, gain, weight, w, shift, w_gram_w, steps):
         The ZOH chain.
     gain : ndarray, shape (m, n)
         ``M^+ B_d^T / dt`` (zoh metric) or ``M_d^+ B_d^T`` (discrete metric).
-    weight : ndarray, shape (m, m)
-        Per-step energy weight: ``dt M`` (zoh) or ``M_d`` (discrete).
+    weight_root : ndarray, shape (k, m)
+        ``G`` with per-step energy weight ``G^T G``: ``dt M`` (zoh) or ``M_d`` (discrete).
     w : ndarray, shape (n,)
         Event normal.
     shift : float
@@ -208,19 +361,25 @@ def zoh_sequence(A_d, B_d, gain, weight, w, shift, w_gram_w, steps):
         ``w^T W w`` of the metric's Gramian (> 0).
     steps : int
         Number of samples N.
+    weight : ndarray, shape (m, m), optional
+        The per-step weight given exactly (``R``, scaled by ``weight_scale``): the
+        energy is then summed with :func:`quadratic_sum` instead of from weight_root.
+    weight_scale : float
+        Factor of ``weight`` (dt).
 
     Returns
     -------
     u : ndarray, shape (steps, m)
     energy : float
-        ``1/2 sum_k U_k^T weight U_k``, summed from u.
+        ``1/2 sum_k U_k^T (G^T G) U_k``, summed from u (accurate however the weight
+        is conditioned).
     realized_shift : float
         ``sum_k g_k^T B_d U_k``, summed from u.
 
     """
     scale = shift / w_gram_w
     u = np.empty((steps, gain.shape[0]))
-    energy = 0.0
+    energies, exact = [], []
     realized = 0.0
     seed = np.asarray(w, dtype=float)
     # Chunks from the end backwards keep memory bounded; each seeds the one before it.
@@ -229,7 +388,12 @@ def zoh_sequence(A_d, B_d, gain, weight, w, shift, w_gram_w, steps):
         costates = adjoint_sequence(A_d, seed, stop - start)
         chunk = scale * (costates @ gain.T)
         u[start:stop] = chunk
-        energy += 0.5 * float(np.einsum('ki,ij,kj->', chunk, weight, chunk, optimize=True))
+        if weight is None:
+            weighted = chunk @ weight_root.T
+            energies.append(float(np.einsum('ki,ki->', weighted, weighted)))
+        else:
+            exact.extend(quadratic_sum(chunk, weight))
         realized += float(np.einsum('ki,ij,kj->', costates, B_d, chunk, optimize=True))
         seed = A_d.T @ costates[0]
-    return u, energy, realized
+    energy = math.fsum(energies) if weight is None else weight_scale * math.fsum(exact)
+    return u, 0.5 * energy, realized

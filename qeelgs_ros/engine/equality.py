@@ -17,11 +17,12 @@ from scipy.special import ndtr, ndtri
 from .errors import ModelError
 from .inputs import as_scalar, probability
 
-__all__ = ['min_energy', 'Probability', 'quantile_gap', 'quantile_reach', 'resolve',
+__all__ = ['gap_error', 'min_energy', 'Probability', 'quantile_gap', 'quantile_reach', 'resolve',
            'SMALL_GAP']
 
 #: Quantile gaps below this are recomputed from the probability difference.
 SMALL_GAP = 0.05
+_EPS = float(2.0 ** -52)
 _SQRT_2PI = math.sqrt(2.0 * math.pi)
 # 8-point Gauss-Legendre nodes and weights on [-1, 1].
 _GL_NODES = (-0.9602898564975363, -0.7966664774136267, -0.5255324099163290, -0.1834346424956498,
@@ -148,6 +149,24 @@ def quantile_gap(start, end):
         if abs(step) <= 1e-17 * abs(h):
             break
     return h
+
+
+def gap_error(start, end, gap, z0_error=0.0):
+    """
+    Return a bound of the absolute error of ``quantile_gap(start, end) = gap``.
+
+    Each quantile carries its own rounding (``eps |z|``, or ``z0_error`` for a
+    baseline computed from the model).  A small gap is taken from ``p1 - p0``,
+    where a baseline given as a quantile contributes the rounding of
+    ``Phi(z0)``, ``eps min(p0, q0)``, divided by the density.
+    """
+    error = z0_error + 4.0 * _EPS * (abs(start.z) + abs(end.z) + 1.0) * (
+        1.0 if abs(gap) >= SMALL_GAP else 0.0)
+    if abs(gap) < SMALL_GAP:
+        density = math.exp(-0.5 * start.z * start.z) / _SQRT_2PI
+        rounded = sum(_EPS * min(item.p, item.q) for item in (start, end) if item.exact == 'z')
+        error += 8.0 * _EPS * abs(gap) + (rounded / density if density > 0.0 else math.inf)
+    return error
 
 
 def min_energy(gap, r2):

@@ -1,31 +1,147 @@
 """
-Continuous and discrete Gramians without inverses, by doubling on the horizon.
+Continuous and discrete Gramians as square-root factors, by doubling on the horizon.
 
-Continuous:  ``G(T) = int_0^T e^{A s} Q e^{A^T s} ds`` for one or several PSD ``Q``.
-Discrete:    ``S(N) = sum_{j=0}^{N-1} F^j Q (F^j)^T``.
+Continuous:  ``G(T) = int_0^T e^{A s} Q e^{A^T s} ds`` for PSD ``Q = F F^T``.
+Discrete:    ``S(N) = sum_{j=0}^{N-1} P^j Q (P^j)^T``.
 
-Both obey a doubling law that only adds positive semidefinite terms,
+Both are kept as factors ``G = U U^T`` (:class:`Factor`), never as the matrix
+itself, so that a quadratic form ``w^T G w = |U^T w|^2`` keeps its relative
+accuracy when it is tiny against ``||G||`` (a direction that is nearly
+unreachable, or the input state of a long integrator chain), and every
+Gramian is positive semidefinite by construction.
 
-    G(2t) = G(t) + e^{A t} G(t) e^{A^T t},      S(a + b) = S(a) + F^a S(b) (F^a)^T,
+* Base interval ``tau = T / 2^k`` with ``||A||_1 tau <= 1/2``: the integral is
+  a 7-point Gauss-Legendre sum of the PSD terms ``c_i e^{A s_i} Q e^{A^T s_i}``,
+  so its factor is ``[sqrt(c_i) e^{A s_i} F]``.  ``e^{A s} F`` is the Taylor
+  series of the exponential applied to F (its terms fall by at least half per
+  order).  The rule is exact for polynomials of degree 13; the integrand is
+  entire with derivatives ``(2 ||A||)^j``, so the remainder is below 1e-19.
+* ``k`` doublings ``G(2t) = G(t) + e^{A t} G(t) e^{A^T t}``: the factor of the
+  sum is the QR compression of ``[U, e^{At} U]`` (``[U, PU]^T = Q R`` gives
+  ``G = R^T R``), which adds nothing that could cancel.
+* Discrete sums walk the bits of N: ``S(2a) = S(a) + P^a S(a) P^{aT}``,
+  ``S(a + 1) = Q + P S(a) P^T``, each a compression of two factors.
 
-so they stay accurate where ``e^{-A T}`` overflows (stiff or unstable A).  The
-continuous Gramian on a short base interval tau, with ``||A|| tau <= 1/2``, is
-the inverse-free Van Loan form: with ``H = [[-A, Q], [0, A^T]] tau``,
-``expm(H) = [[F11, F12], [0, F22]]`` and ``G(tau) = F22^T F12``.
+Each factor carries a bound of the rounding error of each of its rows
+(:attr:`Factor.row_error`), propagated through every product and compression:
+``Factor.form`` returns a quadratic form together with its estimated relative
+error (``docs/engine.md``).
 """
 
+from dataclasses import dataclass
 import math
+from typing import Optional
 
 import numpy as np
 import scipy.linalg
 
 from .threads import blas_threads_for
 
-__all__ = ['BASE_NORM', 'discrete_gramian', 'discrete_gramians', 'doublings', 'gramian',
-           'gramians']
+__all__ = ['BASE_NORM', 'discrete_gramian', 'discrete_gramian_factors', 'discrete_gramians',
+           'doublings', 'Factor', 'gramian', 'gramian_factors', 'gramians', 'psd_factor']
 
-#: Largest ``||A||_1 * tau`` on the Van Loan base interval before doubling.
+#: Largest ``||A||_1 * tau`` on the base interval before doubling.
 BASE_NORM = 0.5
+_EPS = float(np.finfo(float).eps)
+#: Gauss-Legendre nodes and weights of the base interval, on [0, 1].
+_NODES, _WEIGHTS = (0.5 * (part + 1.0 if index == 0 else part)
+                    for index, part in enumerate(np.polynomial.legendre.leggauss(7)))
+#: Taylor terms of ``e^{A s}``, ``s <= tau``: ``BASE_NORM^j / j!`` is below eps / 1e4 after these.
+_TAYLOR_TERMS = next(j for j in range(1, 60)
+                     if BASE_NORM ** j / math.factorial(j) < 1e-4 * _EPS)
+
+
+def _jitter(array, generator):
+    """Return ``array`` with each entry moved by a random relative eps (not without generator)."""
+    if generator is None:
+        return array
+    return array * (1.0 + _EPS * generator.standard_normal(array.shape))
+
+
+def _row_norms(matrix):
+    return np.sqrt(np.einsum('ij,ij->i', matrix, matrix)) if matrix.size else (
+        np.zeros(matrix.shape[0]))
+
+
+@dataclass(frozen=True)
+class Factor:
+    """
+    A PSD matrix ``G = root root^T`` and bounds of the rounding error of each row of root.
+
+    Attributes
+    ----------
+    root : ndarray, shape (n, r)
+        The factor (lower trapezoidal after a compression).
+    row_error : ndarray, shape (n,)
+        ``row_error[i]`` bounds the 2-norm of the error of row i of ``root``
+        (errors of a row are unchanged by the orthogonal transformations of a
+        compression, so they are tracked through every step).
+    shared_error : ndarray, shape (n,), optional
+        The part of ``row_error`` that comes from the error of the transitions
+        ``e^{A t}`` themselves.  It is the same perturbation (of A, in effect) for
+        every Gramian of the plant, so in a ratio of two forms much of it cancels;
+        :func:`gramian_factors` with ``perturbation`` measures what is left.
+
+    """
+
+    root: np.ndarray
+    row_error: np.ndarray
+    shared_error: Optional[np.ndarray] = None
+
+    @property
+    def matrix(self):
+        """Return ``G`` itself, symmetric PSD, shape (n, n)."""
+        return _symmetrize(self.root @ self.root.T)
+
+    def largest(self):
+        """Return ``lambda_max(G)``, the squared largest singular value of root."""
+        if not self.root.size:
+            return 0.0
+        return float(np.linalg.norm(self.root, 2)) ** 2
+
+    def form(self, w, shared=True):
+        """
+        Return ``(w^T G w, estimated relative error)``.
+
+        With ``y = root^T w`` and ``d = sum_i |w_i| (row_error_i + eps |root_i|)``
+        the bound of the error of y, the form ``|y|^2`` is off by at most
+        ``2 |y| d + d^2``.  A form that is not positive has an infinite estimate.
+        ``shared=False`` leaves out :attr:`shared_error`.
+        """
+        w = np.asarray(w, dtype=float)
+        y = self.root.T @ w
+        value = float(y @ y)
+        if not value > 0.0:
+            return value, math.inf
+        errors = self.row_error
+        if not shared and self.shared_error is not None:
+            errors = np.sqrt(np.maximum(errors ** 2 - self.shared_error ** 2, 0.0))
+        weights = np.abs(w)
+        deviation = float(weights @ errors) + _EPS * float(weights @ _row_norms(self.root))
+        length = math.sqrt(value)
+        estimate = (2.0 * length * deviation + deviation * deviation) / value
+        return value, estimate + _EPS
+
+
+def psd_factor(Q):
+    """
+    Return a :class:`Factor` of a symmetric PSD matrix Q.
+
+    Cholesky when Q is positive definite, otherwise the eigendecomposition
+    ``V sqrt(max(lambda, 0))``.
+    """
+    Q = _symmetrize(np.asarray(Q, dtype=float))
+    n = Q.shape[0]
+    try:
+        root = np.linalg.cholesky(Q)
+        error = n * _EPS * _row_norms(root)
+    except np.linalg.LinAlgError:
+        values, vectors = np.linalg.eigh(Q)
+        keep = values > 0.0
+        root = vectors[:, keep] * np.sqrt(values[keep])
+        scale = math.sqrt(max(float(values[-1]), 0.0)) if values.size else 0.0
+        error = n * _EPS * (_row_norms(root) + scale)
+    return Factor(root=root, row_error=error)
 
 
 def _symmetrize(matrix):
@@ -46,40 +162,212 @@ def doublings(A, horizon):
     return _base_interval(np.asarray(A, dtype=float), horizon)[1]
 
 
-def _van_loan(A, Q, tau):
-    """Return ``(e^{A tau}, int_0^tau e^{A s} Q e^{A^T s} ds)`` for a short tau."""
-    n = A.shape[0]
-    scale = float(np.abs(Q).max())
-    if scale == 0.0:
-        return scipy.linalg.expm(A * tau), np.zeros_like(Q)
-    # F12 is linear in Q: the block holds Q * tau / unit, with the norm of that part fixed
-    # at BASE_NORM, so that A alone sets the block's norm (and Pade order).
-    unit = tau * scale * n / BASE_NORM
-    block = np.zeros((2 * n, 2 * n))
-    block[:n, :n] = -A * tau
-    block[:n, n:] = Q * (BASE_NORM / (scale * n))
-    block[n:, n:] = A.T * tau
-    exp_block = scipy.linalg.expm(block)
-    transition = exp_block[n:, n:].T
-    return transition, _symmetrize(transition @ exp_block[:n, n:]) * unit
+def _compress(root, row_error, shared_error=None, generator=None):
+    """Return a factor of ``root root^T`` with at most n columns (QR of root^T) and its errors."""
+    n, width = root.shape
+    if width <= n:
+        return Factor(root=root, row_error=row_error, shared_error=shared_error)
+    upper = _jitter(np.linalg.qr(root.T, mode='r'), generator)
+    rank = min(n, width)
+    return Factor(root=upper[:rank].T.copy(),
+                  row_error=np.hypot(row_error, _EPS * _row_norms(root)),
+                  shared_error=shared_error)
 
 
-def gramians(A, Qs, horizon):
+class _Transition:
     """
-    Continuous Gramians of several weights on ``[0, horizon]``.
+    A power P of a transition with two bounds of its error dP.
 
-    Computes ``G_i = int_0^T e^{A s} Q_i e^{A^T s} ds`` by one Van Loan block
-    exponential per weight on a base interval ``tau = T / 2^k`` followed by
-    ``k`` doublings shared by all weights; cost ``O((k + 1) n^3)``.
+    Componentwise, ``|dP| <= e |P|`` (keeps exact zeros and the structure of
+    triangular and nilpotent plants); in norm, ``||dP||_F <= d`` (stays small where
+    P contracts, however many squarings).  Each product uses the smaller.
+    """
+
+    def __init__(self, matrix, relative_error, absolute_error):
+        self.matrix = matrix
+        self.absolute = np.abs(matrix)
+        self.relative_error = relative_error
+        self.absolute_error = absolute_error
+        self.norm = float(np.linalg.norm(matrix))
+        self.row_norms = _row_norms(matrix)
+
+    @classmethod
+    def of(cls, matrix):
+        """Return a transition computed to rounding (one eps, componentwise and in norm)."""
+        return cls(matrix, _EPS, _EPS * float(np.linalg.norm(matrix)))
+
+    def apply(self, factor, generator=None):
+        """Return ``P root`` and its row errors (``generator``: jitter the product)."""
+        product = _jitter(self.matrix @ factor.root, generator)
+        rows = _row_norms(factor.root)
+        spread = self.absolute @ rows
+        own = np.minimum(self.relative_error * spread,
+                         self.absolute_error * float(np.linalg.norm(rows)))
+        carried = np.minimum(self.absolute @ factor.row_error,
+                             self.row_norms * float(np.linalg.norm(factor.row_error)))
+        rounding = _EPS * np.minimum(spread, self.row_norms * float(np.linalg.norm(rows)))
+        shared = own if factor.shared_error is None else np.hypot(own, np.minimum(
+            self.absolute @ factor.shared_error,
+            self.row_norms * float(np.linalg.norm(factor.shared_error))))
+        # Independent rounding sources add in quadrature.
+        return Factor(root=product, row_error=np.sqrt(carried ** 2 + own ** 2 + rounding ** 2),
+                      shared_error=shared)
+
+    def times(self, other):
+        """Return the transition ``self other``."""
+        # First order, the errors of the two factors add (a squaring doubles them: the
+        # rounding of e^{A tau} acts as a perturbation of A, which the horizon amplifies).
+        return _Transition(self.matrix @ other.matrix,
+                           self.relative_error + other.relative_error + _EPS,
+                           self.norm * other.absolute_error + self.absolute_error * other.norm
+                           + _EPS * self.norm * other.norm)
+
+
+def _join(first, second, generator=None):
+    """Compress ``[first, second]``: the factor of the sum of the two Gramians."""
+    error = np.sqrt(first.row_error ** 2 + second.row_error ** 2)
+    parts = [part for part in (first.shared_error, second.shared_error) if part is not None]
+    shared = np.sqrt(sum(part ** 2 for part in parts)) if parts else None
+    return _compress(np.hstack([first.root, second.root]), error, shared, generator)
+
+
+def _base_factor(A, factor, tau, generator=None):
+    """Factor of ``int_0^tau e^{As} F F^T e^{A^T s} ds`` by Gauss-Legendre on Taylor terms."""
+    n, width = factor.root.shape
+    terms = [_jitter(factor.root, generator)]
+    spread = [factor.row_error]
+    absolute = np.abs(A) * tau
+    for order in range(1, _TAYLOR_TERMS + 1):
+        term = (A @ terms[-1]) * (tau / order)
+        if not term.any():
+            break
+        terms.append(term)
+        spread.append(absolute @ spread[-1] / order)
+    # Horner in the node s = x tau: sum_j x^j (A tau)^j F / j!.
+    stack = np.stack(terms)
+    powers = _NODES[:, None] ** np.arange(len(terms))[None, :]
+    blocks = np.einsum('qj,jnr->nqr', powers * np.sqrt(_WEIGHTS * tau)[:, None], stack)
+    # Componentwise through |A|, or in norm (||e^{As}||_1 <= e^{BASE_NORM}): the smaller.
+    propagated = np.minimum(sum(spread), math.exp(BASE_NORM) * float(
+        np.linalg.norm(factor.row_error)))
+    rounding = _EPS * sum(_row_norms(term) for term in terms)
+    error = math.sqrt(tau) * (propagated + rounding)
+    return _compress(_jitter(blocks.reshape(n, len(_NODES) * width), generator), error,
+                     generator=generator)
+
+
+def gramian_factors(A, factors, horizon, perturbation=None):
+    """
+    Factored continuous Gramians of several weights on ``[0, horizon]``.
 
     Parameters
     ----------
     A : ndarray, shape (n, n)
         Drift matrix [1/s].
-    Qs : sequence of ndarray, shape (n, n)
-        Symmetric PSD weights (e.g. Sigma and ``B M^+ B^T``).
+    factors : sequence of Factor
+        Factors of the PSD weights ``Q_i = F_i F_i^T`` (e.g. of Sigma and ``B M^+ B^T``).
     horizon : float
         T > 0 [s].
+    perturbation : numpy.random.Generator, optional
+        When given, the result of every step (the base factors, ``e^{A tau}`` and
+        each square, each product and compression) is moved by a random relative
+        eps in each entry, the size of its own rounding: a run-time experiment
+        that shows how much rounding moves a ratio of forms (the errors of the
+        two Gramians are correlated, so the ratio is often far more accurate than
+        the sum of the forms' bounds).
+
+    Returns
+    -------
+    transition : ndarray, shape (n, n)
+        ``e^{A T}``.
+    grams : list of Factor
+        Factors of ``G_i = int_0^T e^{A s} Q_i e^{A^T s} ds``.
+
+    """
+    A = np.asarray(A, dtype=float)
+    with blas_threads_for(A.shape[0]):
+        tau, count = _base_interval(A, horizon)
+        step = _Transition.of(_jitter(scipy.linalg.expm(A * tau), perturbation))
+        grams = [_base_factor(A, factor, tau, perturbation) for factor in factors]
+        for _ in range(count):
+            grams = [_join(gram, step.apply(gram, perturbation), perturbation)
+                     for gram in grams]
+            step = step.times(step)
+            if perturbation is not None:
+                step = _Transition.of(_jitter(step.matrix, perturbation))
+        return step.matrix, grams
+
+
+def discrete_gramian_factors(F, factors, steps):
+    """
+    Factored discrete Gramians ``S_i = sum_{j<N} F^j Q_i (F^j)^T`` by binary doubling.
+
+    Walks the bits of N from the most significant: doubling ``S(2a) = S(a) +
+    F^a S(a) F^{aT}`` and increment ``S(a+1) = Q + F S(a) F^T``, each a QR
+    compression of two factors; cost ``O(n^3 log N)``.
+
+    Parameters
+    ----------
+    F : ndarray, shape (n, n)
+        One-step transition (``A_d``).
+    factors : sequence of Factor
+        Factors of the PSD weights.
+    steps : int
+        N >= 1.
+
+    Returns
+    -------
+    power : ndarray, shape (n, n)
+        ``F^N``.
+    grams : list of Factor
+
+    """
+    F = np.asarray(F, dtype=float)
+    if steps < 1:
+        raise ValueError('steps must be >= 1')
+    with blas_threads_for(F.shape[0]):
+        one = _Transition.of(F)
+        power = one
+        grams = list(factors)
+        for bit in bin(int(steps))[3:]:
+            grams = [_join(gram, power.apply(gram)) for gram in grams]
+            power = power.times(power)
+            if bit == '1':
+                grams = [_join(base, one.apply(gram)) for base, gram in zip(factors, grams)]
+                power = one.times(power)
+        return power.matrix, grams
+
+
+def _signed_factors(Qs):
+    """Factors of the positive and the negative part of each symmetric Q, in that order."""
+    positive, negative = [], []
+    for Q in Qs:
+        Q = _symmetrize(np.asarray(Q, dtype=float))
+        values = np.linalg.eigvalsh(Q) if Q.size else np.zeros(0)
+        if values.size and values[0] < 0.0:
+            values, vectors = np.linalg.eigh(Q)
+            positive.append(psd_factor((vectors * np.maximum(values, 0.0)) @ vectors.T))
+            negative.append(psd_factor((vectors * np.maximum(-values, 0.0)) @ vectors.T))
+        else:
+            positive.append(psd_factor(Q))
+            negative.append(None)
+    return positive + [item for item in negative if item is not None], negative
+
+
+def _signed_sums(grams, negative):
+    """Return the Gramians of the signed weights: positive part minus negative part."""
+    count = len(negative)
+    matrices = [gram.matrix for gram in grams[:count]]
+    rest = iter(grams[count:])
+    return [matrix - next(rest).matrix if part is not None else matrix
+            for matrix, part in zip(matrices, negative)]
+
+
+def gramians(A, Qs, horizon):
+    """
+    Continuous Gramians of several dense PSD weights on ``[0, horizon]``.
+
+    The matrices of :func:`gramian_factors` applied to :func:`psd_factor` of each Q.
 
     Returns
     -------
@@ -89,29 +377,9 @@ def gramians(A, Qs, horizon):
         The Gramians, symmetric PSD.
 
     """
-    A = np.asarray(A, dtype=float)
-    with blas_threads_for(A.shape[0]):
-        return _gramians(A, Qs, horizon)
-
-
-def _gramians(A, Qs, horizon):
-    tau, doublings = _base_interval(A, horizon)
-    transition = None
-    grams = []
-    for Q in Qs:
-        transition, gram = _van_loan(A, np.asarray(Q, dtype=float), tau)
-        grams.append(gram)
-    if transition is None:
-        transition = scipy.linalg.expm(A * tau)
-    if not grams:
-        for _ in range(doublings):
-            transition = transition @ transition
-        return transition, []
-    stack = np.stack(grams)
-    for _ in range(doublings):
-        stack = _symmetrize(stack + transition @ stack @ transition.T)
-        transition = transition @ transition
-    return transition, list(stack)
+    factors, negative = _signed_factors(Qs)
+    transition, grams = gramian_factors(A, factors, horizon)
+    return transition, _signed_sums(grams, negative)
 
 
 def gramian(A, Q, horizon):
@@ -128,20 +396,9 @@ def gramian(A, Q, horizon):
 
 def discrete_gramians(F, Qs, steps):
     """
-    Discrete Gramians ``S_i = sum_{j<N} F^j Q_i (F^j)^T`` by binary doubling.
+    Discrete Gramians ``S_i = sum_{j<N} F^j Q_i (F^j)^T`` of dense PSD weights.
 
-    Walks the bits of N from the most significant: doubling
-    ``S(2k) = S(k) + F^k S(k) F^{kT}`` and increment ``S(k+1) = Q + F S(k) F^T``;
-    cost ``O(n^3 log N)`` instead of the ``O(N n^3)`` recursion.
-
-    Parameters
-    ----------
-    F : ndarray, shape (n, n)
-        One-step transition (``A_d``).
-    Qs : sequence of ndarray, shape (n, n)
-        Symmetric PSD weights (e.g. Sigma_d).
-    steps : int
-        N >= 1.
+    The matrices of :func:`discrete_gramian_factors`.
 
     Returns
     -------
@@ -150,24 +407,9 @@ def discrete_gramians(F, Qs, steps):
     grams : list of ndarray, shape (n, n)
 
     """
-    F = np.asarray(F, dtype=float)
-    if steps < 1:
-        raise ValueError('steps must be >= 1')
-    with blas_threads_for(F.shape[0]):
-        return _discrete_gramians(F, Qs, steps)
-
-
-def _discrete_gramians(F, Qs, steps):
-    Q = np.stack([np.asarray(q, dtype=float) for q in Qs])
-    stack = Q.copy()
-    power = F.copy()
-    for bit in bin(int(steps))[3:]:
-        stack = _symmetrize(stack + power @ stack @ power.T)
-        power = power @ power
-        if bit == '1':
-            stack = _symmetrize(Q + F @ stack @ F.T)
-            power = F @ power
-    return power, list(stack)
+    factors, negative = _signed_factors(Qs)
+    power, grams = discrete_gramian_factors(F, factors, steps)
+    return power, _signed_sums(grams, negative)
 
 
 def discrete_gramian(F, Q, steps):

@@ -44,12 +44,17 @@ class DirectionStatistics(Record):
 
     ``r2 = w_wc_w / w_v_w``; ``w_v_w`` is the full terminal variance of
     ``w^T X_T`` (``V_T`` plus ``Psi P0 Psi^T`` for a random initial state).
+    ``rel_error_estimate`` is the estimated relative error of the answer's
+    main figure (``r2``, or ``e_min``), None when it is not given (an
+    unreachable direction); a figure whose estimate would exceed 1e-6 is
+    refused instead (``NumericalLimitError``).
     """
 
     r2: float
     w_wc_w: float
     w_v_w: float
     horizon: float
+    rel_error_estimate: Optional[float]
 
 
 @dataclass(frozen=True)
@@ -58,13 +63,18 @@ class SnrResult(DirectionStatistics):
     Controllability-to-noise ratio ``R_T^2 = w^T W_c w / w^T V w`` of one direction.
 
     With a sample time the ``*_zoh`` and ``*_discrete`` ratios of the sampled
-    metrics are given too; ``reason`` says why a direction is not reachable.
+    metrics are given too, each with its estimated relative error; a sampled
+    figure that is None has its ``sampled_reason``.  ``reason`` says why a
+    direction is not reachable.
     """
 
     reachable: bool
     sample_time: Optional[float] = None
     r2_zoh: Optional[float] = None
     r2_discrete: Optional[float] = None
+    rel_error_estimate_zoh: Optional[float] = None
+    rel_error_estimate_discrete: Optional[float] = None
+    sampled_reason: str = ''
     reason: str = ''
 
 
@@ -92,6 +102,9 @@ class EnergyResult(DirectionStatistics):
     steps: Optional[int] = None
     e_min_zoh: Optional[float] = None
     e_min_discrete: Optional[float] = None
+    rel_error_estimate_zoh: Optional[float] = None
+    rel_error_estimate_discrete: Optional[float] = None
+    sampled_reason: str = ''
     reason: str = ''
 
 
@@ -115,6 +128,7 @@ class ProbabilityResult(Record):
     z_shift: float
     reachable: bool
     horizon: float
+    rel_error_estimate: Optional[float] = None
 
 
 @dataclass(frozen=True)
@@ -124,7 +138,8 @@ class PlanResult(Record):
 
     ``u`` is ``steps x input_dim`` (row k holds on ``[k dt, (k + 1) dt)``);
     ``energy`` and ``shift`` are summed from ``u`` itself, ``e_min`` is the
-    closed form of the same metric.
+    closed form of the same metric, ``rel_error_estimate`` its estimated
+    relative error.
     """
 
     mode: str
@@ -144,3 +159,4 @@ class PlanResult(Record):
     horizon: float
     w: List[float]
     threshold: float
+    rel_error_estimate: Optional[float] = None

@@ -5,7 +5,6 @@ Every answer of the command line and of the ROS node comes from a
 :class:`Solver` method, so offline and online numbers are the same.
 """
 
-from dataclasses import dataclass
 import math
 from typing import Optional
 
@@ -15,91 +14,24 @@ import numpy as np
 from .cache import (GramianCache, HorizonGramians, MAX_NORM_HORIZON,  # noqa: F401
                     SampledGramians)
 from .control import ContinuousControl, zoh_sequence
-from .equality import min_energy, Probability, quantile_gap, quantile_reach, resolve
-from .errors import ModelError
+from .equality import gap_error, min_energy, Probability, quantile_gap, quantile_reach, resolve
+from .errors import ModelError, NumericalLimitError
 from .inputs import as_count, as_scalar, is_empty
 from .model import (MAX_STEPS, Model, request_direction, request_horizon, request_sample_time,
                     steps_for)
 from .results import EnergyResult, PlanResult, ProbabilityResult, SnrResult
+from .terminal import ACCURACY_RTOL, terminal_statistics
 from .threads import blas_threads_for
 
-__all__ = ['ACCURACY_RTOL', 'DEFAULT_MAX_PLAN_STEPS', 'GramianCache', 'MODES', 'resolution',
-           'Solver', 'solver_for']
+__all__ = ['ACCURACY_RTOL', 'DEFAULT_MAX_PLAN_STEPS', 'GramianCache', 'MAX_PLAN_VALUES',
+           'MODES', 'Solver', 'solver_for']
 
-#: A computed ``w^T G w`` is trusted when its estimated relative error
-#: ``(k + 1) eps lambda_max(G) |w|^2 / w^T G w`` (k doublings) is at most this.
-#: ``w`` is reachable when ``w^T W_c w`` is resolved from zero to this accuracy;
-#: a terminal variance ``w^T V_T w`` that is not resolved is refused.
-ACCURACY_RTOL = 1e-6
-_EPS = float(np.finfo(float).eps)
+#: Largest number of values (steps x inputs) a plan may hold (80 MB of doubles).
+MAX_PLAN_VALUES = 10_000_000
 #: Plan modes: the energy metric the ZOH sequence minimizes.
 MODES = ('zoh', 'discrete')
 #: Default of the largest number of steps a plan may have (the node's ``max_plan_steps``).
 DEFAULT_MAX_PLAN_STEPS = 1_000_000
-
-
-def resolution(value, largest, w, doublings):
-    """
-    Estimate the relative error of a computed quadratic form ``w^T G w``.
-
-    Rounding leaves an absolute error of about ``(k + 1) eps lambda_max(G) |w|^2``
-    after k doublings, so the relative error is that over ``w^T G w``
-    (infinite when the computed form is not positive).
-    """
-    if not value > 0.0:
-        return math.inf
-    return (doublings + 1) * _EPS * largest * float(w @ w) / value
-
-
-@dataclass(frozen=True)
-class _Terminal:
-    """
-    Statistics of ``w^T X_T`` for one query, kept for the unit direction.
-
-    The event ``{w^T X_T >= a}`` is ``{u^T X_T >= a / |w|}`` with ``u = w / |w|``;
-    working with u keeps every quadratic form away from overflow and underflow.
-    """
-
-    w: np.ndarray
-    unit: np.ndarray
-    norm: float
-    horizon: float
-    gramians: HorizonGramians
-    variance: float
-    controllability: float
-    z0: float
-    reachable: bool
-
-    @property
-    def w_v_w(self):
-        """Terminal variance of ``w^T X_T``."""
-        return self.norm * self.norm * self.variance
-
-    @property
-    def w_wc_w(self):
-        """``w^T W_c w``."""
-        return self.norm * self.norm * self.controllability
-
-    @property
-    def r2(self):
-        """``R_T^2``, 0 when unreachable."""
-        return self.controllability / self.variance if self.reachable else 0.0
-
-    def ratio(self, gram, largest, count):
-        """``u^T G u / u^T V u`` of a sampled Gramian, 0 when not resolved."""
-        form = float(self.unit @ gram @ self.unit)
-        return form / self.variance if _reachable(form, largest, self.unit, count) else 0.0
-
-
-def _reachable(w_gram_w, largest, w, count):
-    return resolution(w_gram_w, largest, w, count) <= ACCURACY_RTOL
-
-
-def _unit(w):
-    scale = float(np.abs(w).max())
-    scaled = w / scale
-    length = math.sqrt(float(scaled @ scaled))
-    return scaled / length, scale * length
 
 
 class Solver:
@@ -157,111 +89,87 @@ class Solver:
             isinstance(horizon, float) and horizon in (0.0, self.model.horizon)))
         terminal = self._defaults.get('terminal') if default else None
         if terminal is None:
-            terminal = self._new_terminal(w, horizon)
+            w = request_direction(self.model, w)
+            horizon = request_horizon(self.model, horizon)
+            terminal = terminal_statistics(self.model, self.cache.horizon(horizon), w, horizon)
             if default:
                 self._defaults['terminal'] = terminal
         return terminal
 
     def _companion(self, terminal):
-        """Return ``(sampled, r2_zoh, r2_discrete)`` for the configured sample time, or None."""
+        """Return ``(sampled or None, zoh ratio, discrete ratio, reason)`` for the sample time."""
         default = terminal is self._defaults.get('terminal')
         if default and 'companion' in self._defaults:
             return self._defaults['companion']
-        sampled = self._sampled_companion(terminal)
-        companion = None if sampled is None else (
-            sampled, terminal.ratio(sampled.W_zoh, sampled.W_zoh_max, sampled.doublings),
-            terminal.ratio(sampled.W_discrete, sampled.W_discrete_max, sampled.doublings))
+        sampled, reason = self._sampled_companion(terminal)
+        if sampled is None:
+            companion = (None, None, None, reason)
+        else:
+            dt = self.model.sample_time
+            zoh = terminal.sampled_ratio(sampled.W_zoh_factor, 'zoh', dt)
+            discrete = terminal.sampled_ratio(sampled.W_discrete_factor, 'discrete', dt)
+            reason = '; '.join(item.reason for item in (zoh, discrete) if item.reason)
+            companion = (sampled, zoh, discrete, reason)
         if default:
             self._defaults['companion'] = companion
         return companion
-
-    def _new_terminal(self, w, horizon):
-        model = self.model
-        w = request_direction(model, w)
-        horizon = request_horizon(model, horizon)
-        grams = self.cache.horizon(horizon)
-        unit, norm = _unit(w)
-        controllability = float(unit @ grams.W @ unit)
-        variance = float(unit @ grams.V @ unit)
-        error = resolution(variance, grams.V_max, unit, grams.doublings)
-        if error > ACCURACY_RTOL:
-            raise ModelError(
-                'w', f'the terminal variance of this direction, u^T V_T u = {variance:.3g} for '
-                f'u = w / |w|, cannot be resolved on [0, {horizon!r}]: lambda_max(V_T) = '
-                f'{grams.V_max:.3g} (growing modes of A), estimated relative error '
-                f'{min(error, 1.0):.1g}; shorten the horizon or choose another w')
-        costate = grams.transition.T @ unit
-        if model.P0 is not None:
-            with np.errstate(over='ignore', invalid='ignore'):
-                variance += float(costate @ model.P0 @ costate)
-            if not math.isfinite(variance):
-                raise ModelError('initial_state.P0', 'the terminal variance e^(AT) P0 e^(A^T T) '
-                                 f'exceeds the floating-point range on [0, {horizon!r}]')
-        with np.errstate(over='ignore', invalid='ignore'):
-            mean = float(costate @ model.x0)
-            z0 = (mean - model.threshold / norm) / math.sqrt(variance)
-        if not math.isfinite(z0):
-            raise ModelError('initial_state.x0', 'the baseline mean of w^T X_T relative to '
-                             'event.threshold exceeds the floating-point range')
-        if not (np.finfo(float).tiny <= norm * norm * variance < math.inf):
-            raise ModelError('w', f'|w| = {norm:.3g} is too extreme for w^T V w to be '
-                             'represented; scale w and event.threshold together')
-        return _Terminal(w=w, unit=unit, norm=norm, horizon=horizon, gramians=grams,
-                         variance=variance, controllability=controllability, z0=z0,
-                         reachable=_reachable(controllability, grams.W_max, unit,
-                                              grams.doublings))
 
     def _sampled(self, horizon, sample_time, field='horizon'):
         try:
             return self.cache.sampled(horizon, sample_time)
         except ModelError as error:
             if error.field == 'sample_time':
-                raise ModelError(field, error.reason) from None
+                raise type(error)(field, error.reason) from None
             raise
 
     def _sampled_companion(self, terminal):
         """
-        Return the sampled Gramians for the configured sample time, or None.
+        Return ``(sampled Gramians, '')`` for the configured sample time, or ``(None, reason)``.
 
-        None without a sample time, and for a requested horizon that the sample
-        time does not divide: the continuous answer stands, without sampled figures.
+        None without a sample time (and no reason), and for a requested horizon
+        that the sample time does not divide: the continuous answer stands.
         """
         dt = self.model.sample_time
         if dt is None:
-            return None
+            return None, ''
         if terminal.horizon != self.model.horizon:
             try:
                 steps_for(terminal.horizon, dt, 'horizon')
-            except ModelError:
-                return None
-        return self._sampled(terminal.horizon, dt)
+            except ModelError as error:
+                return None, f'no sampled figures: {error.reason}'
+        return self._sampled(terminal.horizon, dt), ''
 
     def _baseline(self, terminal, p0, q0):
-        return resolve('p0', p0, q0) or Probability.from_z(terminal.z0)
+        given = resolve('p0', p0, q0)
+        if given is not None:
+            return given, 0.0
+        return Probability.from_z(terminal.z0), terminal.z0_error
 
     def snr(self, w=None, horizon=None):
-        """Controllability-to-noise ratio ``R_T^2(w)``; see :class:`SnrResult`."""
-        terminal = self._terminal(w, horizon)
-        companion = self._companion(terminal)
-        dt = None if companion is None else self.model.sample_time
-        r2_zoh = r2_discrete = None
-        if companion is not None:
-            _, r2_zoh, r2_discrete = companion
-        return SnrResult(r2=terminal.r2,
-                         w_wc_w=terminal.w_wc_w, w_v_w=terminal.w_v_w,
-                         reachable=terminal.reachable,
-                         horizon=terminal.horizon, sample_time=dt, r2_zoh=r2_zoh,
-                         r2_discrete=r2_discrete, reason=self._unreachable_reason(terminal))
+        """
+        Controllability-to-noise ratio ``R_T^2(w)``; see :class:`SnrResult`.
 
-    @staticmethod
-    def _unreachable_reason(terminal):
-        if terminal.reachable:
-            return ''
-        floor = (terminal.gramians.doublings + 1) * _EPS * terminal.gramians.W_max * (
-            terminal.norm * terminal.norm) / ACCURACY_RTOL
-        return (f'direction w is not reachable on [0, {terminal.horizon!r}]: w^T W_c w = '
-                f'{terminal.w_wc_w:.3g} is not resolved from zero (needs > {floor:.3g} for '
-                f'relative accuracy {ACCURACY_RTOL:g})')
+        Raises
+        ------
+        NumericalLimitError
+            When ``w^T W_c w`` or ``w^T V w`` is resolved from zero but not to
+            :data:`ACCURACY_RTOL` (the reason carries the estimate).
+
+        """
+        terminal = self._terminal(w, horizon)
+        terminal.check_resolved()
+        sampled, zoh, discrete, sampled_reason = self._companion(terminal)
+        return SnrResult(r2=terminal.r2, w_wc_w=terminal.w_wc_w, w_v_w=terminal.w_v_w,
+                         horizon=terminal.horizon, reachable=terminal.reachable,
+                         rel_error_estimate=terminal.r2_error if terminal.reachable else None,
+                         sample_time=None if sampled is None else self.model.sample_time,
+                         r2_zoh=None if zoh is None else zoh.r2,
+                         r2_discrete=None if discrete is None else discrete.r2,
+                         rel_error_estimate_zoh=None if zoh is None else zoh.rel_error,
+                         rel_error_estimate_discrete=(None if discrete is None
+                                                      else discrete.rel_error),
+                         sampled_reason=sampled_reason,
+                         reason=terminal.unreachable_reason())
 
     def min_energy(self, p1=None, q1=None, p0=None, q0=None, w=None, horizon=None):
         """
@@ -278,34 +186,48 @@ class Solver:
         horizon : float, optional
             T [s]; the model's by default.
 
+        Raises
+        ------
+        NumericalLimitError
+            When an estimated relative error exceeds :data:`ACCURACY_RTOL`.
+
         """
         target = resolve('p1', p1, q1)
         if target is None:
             raise ModelError('p1', 'give the target probability p1 or its complement q1')
         terminal = self._terminal(w, horizon)
-        base = self._baseline(terminal, p0, q0)
+        base, z0_error = self._baseline(terminal, p0, q0)
         gap = quantile_gap(base, target)
+        if gap != 0.0:
+            terminal.check_resolved()
         reach = terminal.reachable or gap == 0.0
-        r2 = terminal.r2
+        gap_part = 2.0 * gap_error(base, target, gap, z0_error) / abs(gap) if gap else 0.0
+        error = None if not reach else (terminal.r2_error + gap_part if gap else 0.0)
+        if error is not None and error > ACCURACY_RTOL:
+            raise NumericalLimitError('p1', f'the quantile gap {gap:.3g} has an estimated '
+                                      f'relative error of {0.5 * gap_part:.2g}; E_min is '
+                                      f'refused (estimated relative error {error:.2g})', error)
         shift = gap * math.sqrt(terminal.variance) * terminal.norm
         if terminal.reachable:
             beta = gap * math.sqrt(terminal.variance) / terminal.controllability / terminal.norm
         else:
             beta = 0.0 if gap == 0.0 else math.inf
-        companion = self._companion(terminal)
-        dt = None if companion is None else self.model.sample_time
-        e_zoh = e_discrete = steps = None
-        if companion is not None:
-            sampled, r2_zoh, r2_discrete = companion
-            steps = sampled.steps
-            e_zoh = min_energy(gap, r2_zoh)
-            e_discrete = min_energy(gap, r2_discrete)
+        sampled, zoh, discrete, sampled_reason = self._companion(terminal)
+        figures = {}
+        if sampled is not None:
+            for name, ratio in (('zoh', zoh), ('discrete', discrete)):
+                energy = None if ratio.r2 is None else min_energy(gap, ratio.r2)
+                figures[f'e_min_{name}'] = 0.0 if gap == 0.0 else energy
+                figures[f'rel_error_estimate_{name}'] = (
+                    None if ratio.rel_error is None else ratio.rel_error + gap_part)
         return EnergyResult(
-            feasible=reach, e_min=min_energy(gap, r2), r2=r2, p0=base.p, q0=base.q, p1=target.p,
-            q1=target.q, z_gap=gap, beta=beta, shift=shift, w_wc_w=terminal.w_wc_w,
-            w_v_w=terminal.w_v_w, horizon=terminal.horizon, sample_time=dt, steps=steps,
-            e_min_zoh=e_zoh, e_min_discrete=e_discrete,
-            reason='' if reach else self._unreachable_reason(terminal))
+            r2=terminal.r2, w_wc_w=terminal.w_wc_w, w_v_w=terminal.w_v_w,
+            horizon=terminal.horizon, feasible=reach, e_min=min_energy(gap, terminal.r2),
+            rel_error_estimate=error, p0=base.p, q0=base.q, p1=target.p, q1=target.q,
+            z_gap=gap, beta=beta, shift=shift,
+            sample_time=None if sampled is None else self.model.sample_time,
+            steps=None if sampled is None else sampled.steps, sampled_reason=sampled_reason,
+            reason='' if reach else terminal.unreachable_reason(), **figures)
 
     def probability_at_energy(self, energy, p0=None, q0=None, w=None, horizon=None):
         """
@@ -317,14 +239,18 @@ class Solver:
         """
         energy = as_scalar('energy', energy, positive=True)
         terminal = self._terminal(w, horizon)
-        base = self._baseline(terminal, p0, q0)
+        if energy > 0.0:
+            terminal.check_resolved()
+        base, _ = self._baseline(terminal, p0, q0)
         r2 = terminal.r2
         z_shift = quantile_reach(energy, r2)
         high = Probability.from_z(base.z + z_shift) if z_shift else base
         low = Probability.from_z(base.z - z_shift) if z_shift else base
         return ProbabilityResult(energy=energy, p1_max=high.p, q1_max=high.q, p1_min=low.p,
                                  q1_min=low.q, p0=base.p, q0=base.q, r2=r2, z_shift=z_shift,
-                                 reachable=terminal.reachable, horizon=terminal.horizon)
+                                 reachable=terminal.reachable, horizon=terminal.horizon,
+                                 rel_error_estimate=(terminal.r2_error if terminal.reachable
+                                                     else None))
 
     def matched_filter(self, p1=None, q1=None, p0=None, q0=None, w=None, horizon=None):
         """
@@ -364,7 +290,10 @@ class Solver:
         Raises
         ------
         ModelError
-            Bad input, no sample time, or an unreachable direction with ``p1 != p0``.
+            Bad input, no sample time, more than ``max_plan_steps`` steps or
+            :data:`MAX_PLAN_VALUES` values, or an unreachable direction with ``p1 != p0``.
+        NumericalLimitError
+            When the plan's estimated relative error exceeds :data:`ACCURACY_RTOL`.
 
         """
         mode = mode or 'zoh'
@@ -383,37 +312,50 @@ class Solver:
         if steps > self.max_plan_steps:
             raise ModelError(field, f'the plan would have {steps} steps, more than '
                              f'max_plan_steps = {self.max_plan_steps}')
+        if steps * self.model.input_dim > MAX_PLAN_VALUES:
+            raise ModelError(field, f'the plan would hold {steps} x {self.model.input_dim} '
+                             f'values, more than the limit of {MAX_PLAN_VALUES}')
         sampled = self._sampled(terminal.horizon, dt, field=field)
         chain = sampled.chain
-        base = self._baseline(terminal, p0, q0)
+        base, z0_error = self._baseline(terminal, p0, q0)
         gap = quantile_gap(base, target)
         shift = gap * math.sqrt(terminal.variance)
         if mode == 'zoh':
-            gain, weight = sampled.gain_zoh, chain.sample_time * self.cache.effort.weight
-            gram, largest = sampled.W_zoh, sampled.W_zoh_max
+            gain, root = sampled.gain_zoh, self.cache.effort.weight_root * math.sqrt(
+                chain.sample_time)
+            factor = sampled.W_zoh_factor
         else:
-            gain, weight = sampled.chain_effort.gain, sampled.chain_effort.weight
-            gram, largest = sampled.W_discrete, sampled.W_discrete_max
-        w_gram_w = float(terminal.unit @ gram @ terminal.unit)
-        reachable = _reachable(w_gram_w, largest, terminal.unit, sampled.doublings)
+            gain, root = sampled.chain_effort.gain, sampled.chain_effort.weight_root
+            factor = sampled.W_discrete_factor
+        ratio = terminal.sampled_ratio(factor, mode, dt)
+        error = None
         if gap == 0.0:
             u, energy, realized = np.zeros((sampled.steps, self.model.input_dim)), 0.0, 0.0
-        elif not reachable:
+            error = 0.0
+        elif ratio.r2 is None:
+            raise NumericalLimitError('w', f'{ratio.reason}: the plan is refused',
+                                      ratio.estimate)
+        elif ratio.r2 == 0.0:
             raise ModelError('w', f'direction w is not reachable with sample time {dt!r} '
-                             f'(u^T W u = {w_gram_w:.3g} for u = w / |w| is not resolved from '
+                             f'(u^T W u = {ratio.form:.3g} for u = w / |w| is not resolved from '
                              'zero)')
         else:
+            error = ratio.rel_error + 2.0 * gap_error(base, target, gap, z0_error) / abs(gap)
+            # A given R is exact: its energy is summed without the rounding of a factor.
+            exact = self.model.R if mode == 'zoh' and self.model.R is not None and (
+                np.linalg.cond(self.model.R) > 1e3) else None
             with blas_threads_for(self.model.state_dim):
-                u, energy, realized = zoh_sequence(chain.A_d, chain.B_d, gain, weight,
-                                                   terminal.unit, shift, w_gram_w, sampled.steps)
+                u, energy, realized = zoh_sequence(chain.A_d, chain.B_d, gain, root,
+                                                   terminal.unit, shift, ratio.form,
+                                                   sampled.steps, weight=exact,
+                                                   weight_scale=chain.sample_time)
+        e_min = min_energy(gap, 0.0 if ratio.r2 is None else ratio.r2)
         return PlanResult(mode=mode, sample_time=dt, steps=sampled.steps, input_dim=u.shape[1],
-                          u=u,
-                          energy=energy, e_min=min_energy(gap, w_gram_w / terminal.variance),
+                          u=u, energy=energy, e_min=e_min, rel_error_estimate=error,
                           shift=realized * terminal.norm, target_shift=shift * terminal.norm,
-                          p0=base.p, q0=base.q, p1=target.p, q1=target.q,
-                          r2=terminal.r2,
-                          horizon=terminal.horizon,
-                          w=terminal.w.tolist(), threshold=self.model.threshold)
+                          p0=base.p, q0=base.q, p1=target.p, q1=target.q, r2=terminal.r2,
+                          horizon=terminal.horizon, w=terminal.w.tolist(),
+                          threshold=self.model.threshold)
 
 
 def solver_for(model: Model, previous: Optional[Solver] = None, max_plan_steps=None):

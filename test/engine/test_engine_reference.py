@@ -22,11 +22,12 @@ import warnings
 from mpmath import mp
 import numpy as np
 import pytest
-from qeelgs_ros.engine import Model, ModelError, Solver
+from qeelgs_ros.engine import Model, ModelError, NumericalLimitError, Solver
 from qeelgs_ros.engine.control import effort_factor
 from qeelgs_ros.engine.discretize import discretize_zoh
 from qeelgs_ros.engine.equality import Probability, quantile_gap
 from qeelgs_ros.engine.gramians import discrete_gramian, gramian, gramians
+from qeelgs_ros.engine.solver import ACCURACY_RTOL
 import scipy.linalg
 import support.reference as mpr
 
@@ -65,9 +66,10 @@ def rel(engine, reference):
 
 
 def check(category, engine, reference, tolerance):
-    """Assert ``rel(engine, reference) <= tolerance`` and record the error."""
+    """Assert ``rel(engine, reference) <= tolerance``, record the error and return it."""
     error = record(category, rel(engine, reference))
     assert error <= tolerance, f'{category}: relative error {error:.3g} > {tolerance:g}'
+    return error
 
 
 def check_gramian(category, engine, reference, w, tolerance):
@@ -683,15 +685,29 @@ def test_tiny_gaps(name):
 
 
 def test_tiny_gap_from_model_baseline():
-    """p0 from the model, p1 = p0 + 1e-9: the gap is known to ~eps / 1e-9 at best."""
+    """
+    p0 from the model, p1 = p0 +- 1e-9 and 1e-7: the gap is known to ~eps / delta at best.
+
+    The answer is given to GAP with an estimate covering its error, or refused
+    with an estimate above 1e-6 (the baseline's rounding, over a gap of 1e-9).
+    """
     model, ref = plain_case()
     base = float(ref.baseline()[1])
-    for delta in (1e-9, -1e-9):
+    answered = 0
+    for delta in (1e-9, -1e-9, 1e-7, -1e-7):
         p1 = base + delta
-        result = Solver(model).min_energy(p1=p1)
+        try:
+            result = Solver(model).min_energy(p1=p1)
+        except NumericalLimitError as error:
+            assert error.rel_error_estimate > ACCURACY_RTOL and 'refused' in error.reason
+            assert abs(delta) < 1e-8
+            continue
+        answered += 1
         expected = ref.min_energy(p1=p1)
         check('tiny gap (model baseline): z_gap', result.z_gap, expected['z_gap'], GAP)
         check('tiny gap (model baseline): e_min', result.e_min, expected['e_min'], GAP)
+        assert result.rel_error_estimate >= rel(result.e_min, expected['e_min'])
+    assert answered >= 2
 
 
 # -- 9. matched filter and ZOH plans -------------------------------------------------------

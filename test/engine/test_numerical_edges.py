@@ -732,11 +732,21 @@ def test_direction_just_above_the_reach_floor_is_answered_to_the_claimed_accurac
 
 @pytest.mark.parametrize('rotate', [False, True])
 @pytest.mark.parametrize('factor', [0.999, 0.99, 0.0])
-def test_direction_just_below_the_reach_floor_is_refused_with_a_reason(factor, rotate):
-    plant, _ = nearly_unreachable(factor, rotate)
+def test_direction_below_the_old_reach_floor_is_answered_or_unreachable(factor, rotate):
+    # The factored Gramians resolve u^T W_c u far below lambda_max(W_c) eps: such a
+    # direction is answered to its estimate; only a zero form (factor 0) is unreachable.
+    plant, exact = nearly_unreachable(factor, rotate)
     solver = solver_of(plant, sample_time=0.05)
     result = solver.min_energy(p1=0.9, p0=0.5)
     check_energy(result)
+    if factor > 0.0 or result.feasible:
+        assert result.feasible and result.rel_error_estimate <= ACCURACY_RTOL
+        error = rel(result.w_wc_w, exact['w_wc_w']) if exact['w_wc_w'] else 0.0
+        assert error <= result.rel_error_estimate + 1e-15
+        r2 = exact['w_wc_w'] / exact['w_v_w']
+        assert rel(result.e_min, mp_energy(mp_quantile(p=0.9), r2)) <= (
+            result.rel_error_estimate + 1e-14)
+        return
     assert not result.feasible and result.r2 == 0.0 and result.e_min == math.inf
     assert 'not reachable' in result.reason and 'not resolved from zero' in result.reason
     assert result.e_min_zoh == math.inf and result.e_min_discrete == math.inf

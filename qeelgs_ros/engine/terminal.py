@@ -1,0 +1,246 @@
+"""
+The statistics of the terminal value ``w^T X_T`` for one query, with their error estimates.
+
+Every quadratic form comes from a Gramian factor (:meth:`Factor.form`) with an
+estimated relative error; the estimates of ``R_T^2 = w^T W_c w / w^T V w`` and
+of the baseline quantile ``z0`` are combined from them to first order.  A
+figure is given when its estimate is at most :data:`ACCURACY_RTOL`; a form
+whose estimate reaches 1 is not resolved from zero (the direction counts as
+unreachable); in between, the answer is refused with its estimate.
+"""
+
+from dataclasses import dataclass
+import math
+from typing import Optional
+
+import numpy as np
+
+from .cache import HorizonGramians
+from .errors import ModelError, NumericalLimitError
+
+__all__ = ['ACCURACY_RTOL', 'SampledRatio', 'Terminal', 'terminal_statistics', 'unit_vector']
+
+_EPS = float(np.finfo(float).eps)
+#: Largest estimated relative error of a figure that is given.
+ACCURACY_RTOL = 1e-6
+#: A ratio whose bound exceeds this is estimated by the perturbation experiment.
+EXPERIMENT_FLOOR = 1e-12
+#: Relative row error of the effort factor above which its bound is kept as it is.
+INPUT_LEVEL = 1e3 * _EPS
+
+
+def unit_vector(w):
+    """Return ``(w / |w|, |w|)``, scaled first so that neither under- nor overflows."""
+    scale = float(np.abs(w).max())
+    scaled = w / scale
+    length = math.sqrt(float(scaled @ scaled))
+    return scaled / length, scale * length
+
+
+@dataclass(frozen=True)
+class SampledRatio:
+    """
+    ``u^T W u / u^T V u`` of one sampled metric, or why it is not given.
+
+    ``r2`` is None (and ``reason`` says why) when the estimate exceeds
+    :data:`ACCURACY_RTOL` for a direction the continuous problem reaches; it is
+    0 when neither reaches it.
+    """
+
+    r2: Optional[float]
+    rel_error: Optional[float]
+    form: float
+    estimate: float
+    reason: str = ''
+
+
+@dataclass(frozen=True)
+class Terminal:
+    """
+    Statistics of ``w^T X_T`` for one query, kept for the unit direction ``u = w / |w|``.
+
+    The event ``{w^T X_T >= a}`` is ``{u^T X_T >= a / |w|}``; working with u
+    keeps every quadratic form away from overflow and underflow.  ``*_error``
+    are estimated relative errors, ``z0_error`` an absolute one.
+    """
+
+    w: np.ndarray
+    unit: np.ndarray
+    norm: float
+    horizon: float
+    gramians: HorizonGramians
+    variance: float
+    variance_error: float
+    controllability: float
+    controllability_error: float
+    ratio_error: float
+    z0: float
+    z0_error: float
+
+    @property
+    def reachable(self):
+        """Whether ``u^T W_c u`` is resolved to :data:`ACCURACY_RTOL`."""
+        return self.controllability_error <= ACCURACY_RTOL
+
+    @property
+    def unreachable(self):
+        """Whether ``u^T W_c u`` is not resolved from zero (its estimate reaches 1)."""
+        return not self.controllability_error < 1.0
+
+    @property
+    def w_v_w(self):
+        """Terminal variance of ``w^T X_T``."""
+        return self.norm * self.norm * self.variance
+
+    @property
+    def w_wc_w(self):
+        """``w^T W_c w``."""
+        return self.norm * self.norm * self.controllability
+
+    @property
+    def r2(self):
+        """``R_T^2``, 0 when unreachable."""
+        return self.controllability / self.variance if self.reachable else 0.0
+
+    @property
+    def r2_error(self):
+        """Estimated relative error of ``R_T^2``."""
+        return self.ratio_error
+
+    def check_resolved(self):
+        """Raise :class:`NumericalLimitError` when R_T^2 is neither resolved nor zero."""
+        if self.reachable and self.r2_error > ACCURACY_RTOL:
+            raise NumericalLimitError(
+                'w', f'R_T^2 of this direction cannot be resolved on [0, {self.horizon!r}]: '
+                f'estimated relative error {self.r2_error:.2g} exceeds {ACCURACY_RTOL:g} '
+                '(growing modes of A swamp this direction); shorten the horizon or choose '
+                'another w', self.r2_error)
+        if not self.reachable and not self.unreachable:
+            raise NumericalLimitError(
+                'w', f'w^T W_c w = {self.w_wc_w:.3g} on [0, {self.horizon!r}] has an '
+                f'estimated relative error of {self.controllability_error:.2g}, above '
+                f'{ACCURACY_RTOL:g}: R_T^2 and the energies are refused',
+                self.controllability_error)
+
+    def unreachable_reason(self):
+        """Explain a direction that is not reachable (empty when it is)."""
+        if self.reachable:
+            return ''
+        return (f'direction w is not reachable on [0, {self.horizon!r}]: w^T W_c w = '
+                f'{self.w_wc_w:.3g} is not resolved from zero (estimated relative error '
+                f'{min(self.controllability_error, 1e300):.2g})')
+
+    def sampled_ratio(self, factor, metric, sample_time):
+        """Return the :class:`SampledRatio` of a sampled metric's Gramian factor."""
+        form, error = factor.form(self.unit)
+        total = error + self.variance_error
+        if total <= ACCURACY_RTOL:
+            return SampledRatio(form / self.variance, total, form, total)
+        if self.unreachable and not error < 1.0:
+            return SampledRatio(0.0, None, form, total)
+        return SampledRatio(None, None, form, total, (
+            f'{metric} metric at sample time {sample_time!r}: u^T W u = {form:.3g} for '
+            f'u = w / |w| has an estimated relative error of {min(error, 1e300):.2g}, above '
+            f'{ACCURACY_RTOL:g}'))
+
+
+def terminal_statistics(model, grams, w, horizon):
+    """
+    Return the :class:`Terminal` of direction w on ``[0, horizon]``.
+
+    Raises
+    ------
+    NumericalLimitError
+        When ``w^T V w`` is not resolved to :data:`ACCURACY_RTOL`, or a term overflows.
+
+    """
+    unit, norm = unit_vector(w)
+    with np.errstate(over='ignore', invalid='ignore'):
+        variance, variance_error = grams.V_factor.form(unit)
+        controllability, controllability_error = grams.W_factor.form(unit)
+    if not (math.isfinite(variance) and math.isfinite(controllability)):
+        if float(np.abs(grams.transition).max()) > 1e10:
+            raise NumericalLimitError('horizon', f'the Gramians on [0, {horizon!r}] overflow '
+                                      '(growing modes of A); shorten the horizon')
+        raise NumericalLimitError('system.Sigma', f'w^T V_T w overflows on [0, {horizon!r}] '
+                                  '(Sigma or B M^+ B^T is too large)')
+    if variance_error > ACCURACY_RTOL:
+        raise NumericalLimitError(
+            'w', f'the terminal variance of this direction, u^T V_T u = {variance:.3g} for '
+            f'u = w / |w|, cannot be resolved on [0, {horizon!r}]: estimated relative error '
+            f'{min(variance_error, 1e300):.2g} exceeds {ACCURACY_RTOL:g} (growing modes of A '
+            'swamp this direction); shorten the horizon or choose another w', variance_error)
+    transition = grams.transition
+    n = unit.size
+    costate = transition.T @ unit
+    # Componentwise rounding of e^{AT} (each squaring adds about eps) and of the product.
+    spread = math.sqrt(grams.doublings + 1.0) * _EPS * (np.abs(transition).T @ np.abs(unit))
+    extra = extra_error = 0.0
+    if model.P0 is not None:
+        with np.errstate(over='ignore', invalid='ignore'):
+            extra = float(costate @ model.P0 @ costate)
+            scale = float(np.abs(costate) @ np.abs(model.P0) @ np.abs(costate))
+            reach = float(np.linalg.norm(model.P0 @ costate))
+        if not math.isfinite(extra):
+            raise NumericalLimitError('initial_state.P0', 'the terminal variance e^(AT) P0 '
+                                      f'e^(A^T T) overflows on [0, {horizon!r}]')
+        if extra > 0.0:
+            extra_error = (n * _EPS * scale + 2.0 * float(np.linalg.norm(spread)) * reach) / extra
+    total = variance + extra
+    total_error = (variance * variance_error + extra * extra_error) / total
+    ratio_error = _ratio_error(grams, unit, variance, controllability, variance_error,
+                               controllability_error) + extra * extra_error / total
+    with np.errstate(over='ignore', invalid='ignore'):
+        mean = float(costate @ model.x0)
+        mean_error = float(spread @ np.abs(model.x0))
+        level = model.threshold / norm
+        z0 = (mean - level) / math.sqrt(total)
+    if not math.isfinite(z0):
+        raise NumericalLimitError('initial_state.x0', 'the baseline mean of w^T X_T relative '
+                                  'to event.threshold exceeds the floating-point range')
+    if not (np.finfo(float).tiny <= norm * norm * total < math.inf):
+        raise ModelError('w', f'|w| = {norm:.3g} is too extreme for w^T V w to be '
+                         'represented; scale w and event.threshold together')
+    z0_error = ((mean_error + _EPS * (abs(mean) + abs(level))) / math.sqrt(total)
+                + 0.5 * abs(z0) * total_error)
+    return Terminal(w=w, unit=unit, norm=norm, horizon=horizon, gramians=grams,
+                    variance=total, variance_error=total_error,
+                    controllability=controllability,
+                    controllability_error=controllability_error, ratio_error=ratio_error,
+                    z0=z0, z0_error=z0_error)
+
+
+def _ratio_error(grams, unit, variance, controllability, variance_error,
+                 controllability_error):
+    """
+    Estimate the relative error of ``u^T W_c u / u^T V_T u``.
+
+    The sum of the two forms' bounds when it is small (below
+    :data:`EXPERIMENT_FLOOR`) or when it comes from an effort factor that is
+    itself known only to more than :data:`INPUT_LEVEL`.  Otherwise most of it is rounding that both
+    Gramians share (the transitions are the same, and propagate both factors'
+    errors alike), which cancels partly in the ratio; it is then measured: the
+    Gramians recomputed with every step moved by a random relative eps
+    (:attr:`HorizonGramians.perturbed`), three times the largest change of the
+    ratio.  The smaller of the two is the estimate.
+    """
+    total = variance_error + controllability_error
+    if not (controllability > 0.0 and math.isfinite(total)) or total <= EXPERIMENT_FLOOR:
+        return total
+    weight = grams.W_factor_input
+    if weight is not None and weight.root.size:
+        # An effort factor known only to eps cond(B) (nearly dependent inputs) is one fixed
+        # error, not a random one: the experiment would not find it, the bound stands.
+        rows = np.linalg.norm(weight.root, axis=1)
+        level = float(np.max(np.divide(weight.row_error, rows, out=np.zeros_like(rows),
+                                       where=rows > 0.0)))
+        if level > INPUT_LEVEL:
+            return total
+    ratio = controllability / variance
+    changes = [0.0]
+    for V, W in grams.perturbed:
+        other_v, other_w = V.form(unit)[0], W.form(unit)[0]
+        if not (other_v > 0.0 and math.isfinite(other_w)):
+            return total
+        changes.append(abs(other_w / other_v / ratio - 1.0))
+    return min(total, 3.0 * max(changes) + 4.0 * _EPS)
