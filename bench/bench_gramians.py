@@ -1,8 +1,11 @@
 """
 Section 1: the continuous Gramians ``V_T`` and ``W_c^M``.
 
-Speed: the engine's ``gramians(A, [Sigma, B M^+ B^T], T)`` (both Gramians at
-once: Van Loan on a short base interval, then doubling) against
+Speed: the engine's factored Gramians ``gramian_factors(A, [L, F], T)`` (the
+square-root factors of both Gramians from the factors of Sigma and of
+``B M^+ B^T``: Gauss-Legendre on a short base interval, then doubling with QR
+compressions; what ``GramianCache`` computes), the dense wrapper
+``gramians(A, [Sigma, B M^+ B^T], T)`` and the cache, against
 
 * the paper's method (``bench/paper_method.py``: one block exponential per
   Gramian, then a solve against ``e^{-A^T T}``), and
@@ -21,9 +24,9 @@ import math
 
 import numpy as np
 from qeelgs_ros.engine import GramianCache, Model
-from qeelgs_ros.engine.control import effort_factor
+from qeelgs_ros.engine.control import effort_factor, noise_factor
 import qeelgs_ros.engine.gramians as gramians_module
-from qeelgs_ros.engine.gramians import gramians
+from qeelgs_ros.engine.gramians import gramian_factors, gramians
 import scipy.linalg
 
 from . import common
@@ -79,10 +82,13 @@ def _single_thread_row(n, reps, budget):
 
 def _timing_row(n, reps, budget):
     A, B, Sigma = common.stable_system(n, INPUTS, HORIZON, NORM_HORIZON, seed=n)
-    weights = [Sigma, effort_factor(B, Sigma).gram_weight]
+    effort = effort_factor(B, Sigma)
+    weights = [Sigma, effort.gram_weight]
+    factors = [noise_factor(Sigma), effort.root]
     model = Model.create(A=A, B=B, Sigma=Sigma, horizon=HORIZON, w=np.ones(n))
     block = van_loan_block(A, Sigma, HORIZON)
     fns = {
+        'factored': lambda: gramian_factors(A, factors, HORIZON),
         'ours': lambda: gramians(A, weights, HORIZON),
         'ours_cache': lambda: GramianCache(model).horizon(HORIZON),
         'paper': lambda: paper_gramians(A, weights, HORIZON),
@@ -98,6 +104,7 @@ def _timing_row(n, reps, budget):
         'norm1_horizon': float(np.abs(A).sum(axis=0).max() * HORIZON),
         'doublings': _doublings(A, HORIZON),
         'time_s': timing,
+        'ratio_factored_floor': common.ratio(timing['factored'], timing['floor']),
         'ratio_ours_floor': common.ratio(timing['ours'], timing['floor']),
         'ratio_ours_cache_floor': common.ratio(timing['ours_cache'], timing['floor']),
         'ratio_paper_floor': common.ratio(timing['paper'], timing['floor']),
@@ -277,7 +284,15 @@ def run(quick=False, figures=None):
                   if not all(_finite(case[key]) and case[key] <= ACCURACY_LIMIT
                              for key in ('paper_V', 'paper_W'))]
     targets = [
-        common.target('ours_vs_floor', f'ours / one 2n x 2n expm at n = {TARGET_N}',
+        common.target('factored_vs_floor_n10', 'factored / one 2n x 2n expm at n = 10',
+                      next((row['ratio_factored_floor']['median'] for row in rows
+                            if row['n'] == 10), None), 3.0, 'x',
+                      basis='median of per-repetition ratios'),
+        common.target('factored_vs_floor_n50', 'factored / one 2n x 2n expm at n >= 50 (worst)',
+                      max((row['ratio_factored_floor']['median'] for row in rows
+                           if row['n'] >= 50), default=None), 1.5, 'x',
+                      basis='largest median of per-repetition ratios over n >= 50'),
+        common.target('ours_vs_floor', f'dense / one 2n x 2n expm at n = {TARGET_N}',
                       at_target['ratio_ours_floor']['median'] if at_target else None,
                       TARGET_FACTOR, 'x', basis='median of per-repetition ratios'),
         common.target('ours_vs_floor_1thread', 'the same, BLAS limited to 1 thread',
@@ -311,11 +326,15 @@ def _plot_timing(rows, single, figures, env, reps_note):
     plt = common.pyplot()
     fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4.6))
     sizes = [row['n'] for row in rows]
-    labels = {'ours': 'ours: gramians(A, [Sigma, B M+ B^T], T)',
+    labels = {'factored': 'ours, factored: gramian_factors(A, [L, F], T)',
+              'ours': 'ours, dense: gramians(A, [Sigma, B M+ B^T], T)',
               'ours_cache': 'ours: GramianCache(model).horizon(T)',
               'paper': "paper's method (2 expm + 2 solves)",
               'floor': 'floor: one expm of the 2n x 2n block'}
-    for key, style in (('ours', 'o-'), ('ours_cache', 's--'), ('paper', '^-'), ('floor', 'k.:')):
+    for key, style in (('factored', 'D-'), ('ours', 'o-'), ('ours_cache', 's--'), ('paper', '^-'),
+                       ('floor', 'k.:')):
+        if any(key not in row['time_s'] for row in rows):
+            continue
         med = np.array([row['time_s'][key]['median'] for row in rows])
         low = med - np.array([row['time_s'][key]['min'] for row in rows])
         high = np.array([row['time_s'][key]['max'] for row in rows]) - med
@@ -326,8 +345,11 @@ def _plot_timing(rows, single, figures, env, reps_note):
     left.set_ylabel('time per call [ms] (median, min-max)')
     left.set_title('V_T and W_c^M together, ‖A‖₂T = 10')
     left.legend(fontsize=7)
-    for key, style, label in (('ratio_ours_floor', 'o-', 'ours / floor'),
+    for key, style, label in (('ratio_factored_floor', 'D-', 'factored / floor'),
+                              ('ratio_ours_floor', 'o-', 'dense / floor'),
                               ('ratio_paper_floor', '^-', "paper's / floor")):
+        if any(key not in row for row in rows):
+            continue
         med = np.array([row[key]['median'] for row in rows])
         low = med - np.array([row[key]['min'] for row in rows])
         high = np.array([row[key]['max'] for row in rows]) - med
@@ -399,14 +421,20 @@ def render(section, docs_dir):
     rows = []
     for row in section['timing']:
         t = row['time_s']
-        rows.append([row['n'], row['doublings'], common.fmt_summary(t['ours']),
+        factored = t.get('factored')
+        rows.append([row['n'], row['doublings'],
+                     common.fmt_summary(factored) if factored else '–',
+                     common.fmt_summary(t['ours']),
                      common.fmt_summary(t['ours_cache']), common.fmt_summary(t['paper']),
-                     common.fmt_summary(t['floor']), common.fmt_ratio(row['ratio_ours_floor']),
+                     common.fmt_summary(t['floor']),
+                     (common.fmt_ratio(row['ratio_factored_floor'])
+                      if 'ratio_factored_floor' in row else '–'),
+                     common.fmt_ratio(row['ratio_ours_floor']),
                      common.fmt_ratio(row['ratio_paper_floor']),
                      common.fmt_ratio(row['ratio_paper_ours']), row['reps']])
-    lines += common.md_table(['n', 'doublings', 'ours', 'ours (GramianCache)', "paper's",
-                              'floor (1 expm)', 'ours / floor', "paper's / floor",
-                              "paper's / ours", 'reps'], rows)
+    lines += common.md_table(['n', 'doublings', 'factored', 'dense', 'GramianCache', "paper's",
+                              'floor (1 expm)', 'factored / floor', 'dense / floor',
+                              "paper's / floor", "paper's / dense", 'reps'], rows)
     single = section.get('timing_single_thread') or []
     if single:
         lines += ['', f"The same timings, {section['single_thread_note']}:", '']

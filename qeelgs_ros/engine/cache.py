@@ -37,6 +37,14 @@ def _row_norms(matrix):
     return np.linalg.norm(matrix, axis=1) if matrix.size else np.zeros(matrix.shape[0])
 
 
+def _dense(name, doc):
+    """Return a cached property: the matrix of the factor attribute ``name``."""
+    def matrix(self):
+        return getattr(self, name).matrix
+    matrix.__doc__ = doc
+    return cached_property(matrix)
+
+
 def _displaced(factor, generator):
     """Return ``factor`` with each row moved in a random direction by its error bound."""
     root = factor.root
@@ -51,8 +59,8 @@ class HorizonGramians:
     """
     Continuous quantities on ``[0, T]``: ``e^{A T}`` and the factors of ``V_T`` and ``W_c``.
 
-    ``V`` and ``W`` (and their largest eigenvalues) are formed from the factors
-    on first use; the queries read the factors.
+    ``V`` and ``W`` are formed from the factors on first use; the queries read
+    the factors.
     """
 
     horizon: float
@@ -68,25 +76,8 @@ class HorizonGramians:
         """``(V, W)`` factors recomputed with ``e^{A tau}`` perturbed at rounding level."""
         return self.experiment()
 
-    @cached_property
-    def V(self):
-        """``V_T``, shape (n, n)."""
-        return self.V_factor.matrix
-
-    @cached_property
-    def W(self):
-        """``W_c``, shape (n, n)."""
-        return self.W_factor.matrix
-
-    @cached_property
-    def V_max(self):
-        """``lambda_max(V_T)``."""
-        return self.V_factor.largest()
-
-    @cached_property
-    def W_max(self):
-        """``lambda_max(W_c)``."""
-        return self.W_factor.largest()
+    V = _dense('V_factor', '``V_T``, shape (n, n).')
+    W = _dense('W_factor', '``W_c``, shape (n, n).')
 
 
 @dataclass(frozen=True)
@@ -107,20 +98,9 @@ class SampledGramians:
     W_discrete_factor: Factor
     doublings: int
 
-    @cached_property
-    def V_N(self):
-        """``V_N``, shape (n, n)."""
-        return self.V_N_factor.matrix
-
-    @cached_property
-    def W_zoh(self):
-        """``W_zoh``, shape (n, n)."""
-        return self.W_zoh_factor.matrix
-
-    @cached_property
-    def W_discrete(self):
-        """``W_discrete``, shape (n, n)."""
-        return self.W_discrete_factor.matrix
+    V_N = _dense('V_N_factor', '``V_N``, shape (n, n).')
+    W_zoh = _dense('W_zoh_factor', '``W_zoh``, shape (n, n).')
+    W_discrete = _dense('W_discrete_factor', '``W_discrete``, shape (n, n).')
 
 
 class GramianCache:

@@ -134,6 +134,7 @@ def effort_factor(B, Sigma, R=None, field='system.Sigma', sigma_root=None, input
     Parameters
     ----------
     B : ndarray, shape (n, m)
+        Input matrix (its rank is the rank of M).
     Sigma : ndarray, shape (n, n)
         SPD noise covariance rate (its Cholesky factor may be given as ``sigma_root``).
     R : ndarray, shape (m, m), optional

@@ -34,6 +34,7 @@ from typing import Optional
 
 import numpy as np
 import scipy.linalg
+import scipy.linalg.lapack
 
 from .threads import blas_threads_for
 
@@ -92,12 +93,6 @@ class Factor:
     def matrix(self):
         """Return ``G`` itself, symmetric PSD, shape (n, n)."""
         return _symmetrize(self.root @ self.root.T)
-
-    def largest(self):
-        """Return ``lambda_max(G)``, the squared largest singular value of root."""
-        if not self.root.size:
-            return 0.0
-        return float(np.linalg.norm(self.root, 2)) ** 2
 
     def form(self, w, shared=True):
         """
@@ -162,15 +157,21 @@ def doublings(A, horizon):
     return _base_interval(np.asarray(A, dtype=float), horizon)[1]
 
 
-def _compress(root, row_error, shared_error=None, generator=None):
-    """Return a factor of ``root root^T`` with at most n columns (QR of root^T) and its errors."""
+def _compress(root, row_error, shared_error=None, generator=None, rows=None):
+    """
+    Return a factor of ``root root^T`` with at most n columns (QR of root^T) and its errors.
+
+    ``rows`` are the row norms of root when the caller has them.
+    """
     n, width = root.shape
     if width <= n:
         return Factor(root=root, row_error=row_error, shared_error=shared_error)
-    upper = _jitter(np.linalg.qr(root.T, mode='r'), generator)
-    rank = min(n, width)
-    return Factor(root=upper[:rank].T.copy(),
-                  row_error=np.hypot(row_error, _EPS * _row_norms(root)),
+    # LAPACK's Householder QR of root^T; R is its upper triangle (n x n, width > n).
+    packed = scipy.linalg.lapack.dgeqrf(root.T)[0]
+    upper = _jitter(np.triu(packed[:n]), generator)
+    if rows is None:
+        rows = _row_norms(root)
+    return Factor(root=upper.T, row_error=np.hypot(row_error, _EPS * rows),
                   shared_error=shared_error)
 
 
@@ -228,14 +229,17 @@ def _join(first, second, generator=None):
     error = np.sqrt(first.row_error ** 2 + second.row_error ** 2)
     parts = [part for part in (first.shared_error, second.shared_error) if part is not None]
     shared = np.sqrt(sum(part ** 2 for part in parts)) if parts else None
-    return _compress(np.hstack([first.root, second.root]), error, shared, generator)
+    return _compress(np.concatenate([first.root, second.root], axis=1), error, shared,
+                     generator)
 
 
 def _base_factor(A, factor, tau, generator=None):
     """Factor of ``int_0^tau e^{As} F F^T e^{A^T s} ds`` by Gauss-Legendre on Taylor terms."""
     n, width = factor.root.shape
     terms = [_jitter(factor.root, generator)]
-    spread = [factor.row_error]
+    # Column 0: the errors of F carried through |A tau|^j / j!; column 1: |F|'s rows the same
+    # way, which bound the rows of the terms (for their rounding).
+    spread = [np.column_stack([factor.row_error, _row_norms(factor.root)])]
     absolute = np.abs(A) * tau
     for order in range(1, _TAYLOR_TERMS + 1):
         term = (A @ terms[-1]) * (tau / order)
@@ -247,10 +251,11 @@ def _base_factor(A, factor, tau, generator=None):
     stack = np.stack(terms)
     powers = _NODES[:, None] ** np.arange(len(terms))[None, :]
     blocks = np.einsum('qj,jnr->nqr', powers * np.sqrt(_WEIGHTS * tau)[:, None], stack)
+    carried = sum(spread)
     # Componentwise through |A|, or in norm (||e^{As}||_1 <= e^{BASE_NORM}): the smaller.
-    propagated = np.minimum(sum(spread), math.exp(BASE_NORM) * float(
+    propagated = np.minimum(carried[:, 0], math.exp(BASE_NORM) * float(
         np.linalg.norm(factor.row_error)))
-    rounding = _EPS * sum(_row_norms(term) for term in terms)
+    rounding = _EPS * carried[:, 1]
     error = math.sqrt(tau) * (propagated + rounding)
     return _compress(_jitter(blocks.reshape(n, len(_NODES) * width), generator), error,
                      generator=generator)
