@@ -79,6 +79,11 @@ def input_rank(singular, shape):
     return int(np.count_nonzero(singular > max(shape) * M_RANK_RTOL * singular[0]))
 
 
+def _symmetric_part(matrix):
+    """Return ``(X + X^T) / 2``, halved first so that entries near the range do not overflow."""
+    return 0.5 * matrix + 0.5 * matrix.T
+
+
 def _row_norms(matrix):
     return np.linalg.norm(matrix, axis=1) if matrix.size else np.zeros(matrix.shape[0])
 
@@ -109,7 +114,7 @@ def _weighted_effort(B, R):
     skeel += float(values[-1] / values[0]) if values[0] > 0.0 else math.inf
     pinv = inverse.T @ inverse
     return EffortFactor(weight=np.array(R), weight_root=lower.T.copy(),
-                        pinv=0.5 * (pinv + pinv.T), pinv_root=inverse.T.copy(),
+                        pinv=_symmetric_part(pinv), pinv_root=inverse.T.copy(),
                         gram_weight=root @ root.T,
                         root=Factor(root, (R.shape[0] + skeel) * _EPS * _row_norms(root)),
                         input_root=root,
@@ -164,7 +169,7 @@ def effort_factor(B, Sigma, R=None, field='system.Sigma', sigma_root=None, input
     left, singular, right_t = np.linalg.svd(B, full_matrices=False)
     rank = input_rank(singular, B.shape)
     if rank == 0:
-        return EffortFactor(weight=0.5 * (weight + weight.T), weight_root=whitened,
+        return EffortFactor(weight=_symmetric_part(weight), weight_root=whitened,
                             pinv=np.zeros((m, m)), pinv_root=np.zeros((m, 0)),
                             gram_weight=np.zeros((n, n)),
                             root=Factor(np.zeros((n, 0)), np.zeros(n)),
@@ -202,8 +207,8 @@ def effort_factor(B, Sigma, R=None, field='system.Sigma', sigma_root=None, input
                                   'the floating-point range (singular values of B from '
                                   f'{singular[rank - 1]:.3g} to {singular[0]:.3g}); rescale '
                                   'the input')
-    return EffortFactor(weight=0.5 * (weight + weight.T), weight_root=whitened,
-                        pinv=0.5 * (pinv + pinv.T), pinv_root=factor,
+    return EffortFactor(weight=_symmetric_part(weight), weight_root=whitened,
+                        pinv=_symmetric_part(pinv), pinv_root=factor,
                         gram_weight=root.matrix, root=root, input_root=projected,
                         gain=gain, rank=rank)
 

@@ -140,7 +140,8 @@ def psd_factor(Q):
 
 
 def _symmetrize(matrix):
-    return 0.5 * (matrix + matrix.swapaxes(-1, -2))
+    # Halved first, so that entries near the floating-point range do not overflow.
+    return 0.5 * matrix + 0.5 * matrix.swapaxes(-1, -2)
 
 
 def _base_interval(A, horizon):

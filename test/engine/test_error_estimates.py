@@ -166,16 +166,19 @@ def test_oscillator_sampled_at_its_period_is_refused_with_its_estimate():
 
 
 def test_huge_noise_is_answered_or_named_an_overflow():
+    # Sigma = 1e308 I: the factors (1e154) are representable, the answer R_T^2 = 1 too; where
+    # the Gramians themselves leave the range, the refusal says overflow, not underflow.
     model = Model.create([[-1.0, 0.5], [0.0, -2.0]], np.eye(2), 1e308 * np.eye(2), 1.0,
                          [1.0, 0.5])
     with warnings.catch_warnings():
-        warnings.simplefilter('ignore', RuntimeWarning)
-        try:
-            result = Solver(model).min_energy(p1=0.9, p0=0.5)
-        except ModelError as error:
-            assert 'overflow' in str(error) and 'underflow' not in str(error)
-            return
+        warnings.simplefilter('error', RuntimeWarning)
+        result = Solver(model).min_energy(p1=0.9, p0=0.5)
     assert abs(result.r2 - 1.0) <= 1e-12
+    assert abs(result.e_min / mpr.energy_of_gap(mpr.ppf(0.9), 1.0) - 1.0) <= 1e-12
+    growing = Model.create(np.zeros((2, 2)), np.eye(2), 1e308 * np.eye(2), 5.0, [1.0, 0.5])
+    with pytest.raises(NumericalLimitError) as caught:
+        Solver(growing).min_energy(p1=0.9, p0=0.5)
+    assert 'overflow' in str(caught.value) and 'underflow' not in str(caught.value)
 
 
 # -- plan limits ------------------------------------------------------------------------------
