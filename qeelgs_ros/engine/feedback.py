@@ -37,6 +37,7 @@ from .feedback_dp import FeedbackPolicy, StatisticChain
 from .feedback_grid import Grid
 from .model import ModelError
 from .results import Record
+from .terminal import ACCURACY_RTOL
 
 __all__ = ['binary_kl', 'ClosedLoop', 'closed_loop', 'FeedbackResult', 'FeedbackPolicy',
            'Frame', 'kappa_profile', 'KappaRange', 'kappa_range', 'MODES', 'sampled_chain',
@@ -335,10 +336,9 @@ def _frame(model, horizon_gramians, target, base, w):
 
 
 def _reachable(horizon_gramians, w):
-    form = float(w @ horizon_gramians.W @ w)
-    floor = (horizon_gramians.doublings + 1) * np.finfo(float).eps * horizon_gramians.W_max * (
-        float(w @ w))
-    return form > floor / 1e-6
+    # The solver's rule: w^T W_c w resolved to ACCURACY_RTOL by its factor's error bound.
+    _, error = horizon_gramians.W_factor.form(w / np.linalg.norm(w))
+    return error <= ACCURACY_RTOL
 
 
 def _log_ratio(target, base):

@@ -36,12 +36,16 @@ class Record:
     #: otherwise put the shared fields first; the other fields follow as declared.
     KEY_ORDER = ()
 
+    @classmethod
+    def keys(cls):
+        """Return the field names in the published order (:attr:`KEY_ORDER` first)."""
+        names = [item.name for item in fields(cls)]
+        ordered = [name for name in cls.KEY_ORDER if name in names]
+        return ordered + [name for name in names if name not in ordered]
+
     def to_dict(self):
         """Return the fields as a dict of plain Python values; non-finite numbers become None."""
-        names = [item.name for item in fields(self)]
-        ordered = [name for name in self.KEY_ORDER if name in names]
-        ordered += [name for name in names if name not in ordered]
-        return {name: json_safe(getattr(self, name)) for name in ordered}
+        return {name: json_safe(getattr(self, name)) for name in self.keys()}
 
 
 @dataclass(frozen=True)

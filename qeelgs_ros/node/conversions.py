@@ -292,8 +292,7 @@ def record_from_response(kind, response, energy=None):
     source = response.trajectory if kind == 'plan' else response
     available = source.get_fields_and_field_types()
     record = {}
-    for item in dataclass_fields(RESULT_TYPES[kind]):
-        name = item.name
+    for name in RESULT_TYPES[kind].keys():
         if name in available:
             record[name] = _plain(getattr(source, name))
         elif name == 'steps' and 'sample_time' in record:

@@ -28,12 +28,14 @@ SEED_KEY = 6
 RANDOM_DIRECTIONS = 5
 #: Simulations besides the random directions (two effort matrices, weak, initial state x2).
 FIXED_SIMULATIONS = 5
-#: Relative size of the nearly parallel extra input column (near-singular, truncated M).
+#: Relative size of the nearly parallel extra input column (cond(M) ~ 1e8 and ~ 1e18: B keeps
+#: rank 2 in both, the rank being decided from B alone).
 NEAR_SINGULAR = 1e-4
 TRUNCATED = 1e-9
-#: Coupling of the extra state of the weak and the unreachable direction.
+#: Coupling of the extra state of the weak direction; the unreachable one is not coupled at all
+#: (a coupling of 1e-9 is resolved and answered, at its true, huge cost).
 WEAK_COUPLING = 1e-3
-UNREACHABLE_COUPLING = 1e-9
+UNREACHABLE_COUPLING = 0.0
 
 
 def cost(setup, chosen, fine_steps):
@@ -96,9 +98,9 @@ def check_stress(setup, paths=DEFAULT_PATHS, seed=0, directions=RANDOM_DIRECTION
 
     * ``directions`` random unit w (threshold set for the same p0): the plan reaches p1;
     * an extra input nearly parallel to the first (``NEAR_SINGULAR``: cond(M) ~ 1e8)
-      and one parallel to rounding (``TRUNCATED``: the engine truncates M's rank);
+      and one nearly parallel to rounding (``TRUNCATED``: cond(M) ~ 1e18, still rank 2);
     * a weakly coupled extra state (``WEAK_COUPLING``) as w: reachable at a high
-      cost, simulated; with ``UNREACHABLE_COUPLING`` the engine must say unreachable;
+      cost, simulated; without coupling the engine must say unreachable;
     * a random initial state ``P0 = P0 + V_T / 2``: without control the simulated
       probability must be the engine's ``Phi((m0 - a) / sqrt(w^T (V_T + Psi P0 Psi^T) w))``
       (the initial spread widens the terminal law), and the plan computed from it must

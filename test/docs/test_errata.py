@@ -38,9 +38,6 @@ def test_feedback_floor_is_below_the_open_loop_minimum():
                 assert binary_divergence(p1, p0) < open_loop_minimum(p1, p0), (p1, p0)
 
 
-@pytest.mark.xfail(strict=True, reason='errata item 9 is not yet followed by the engine: the '
-                                       'rank of M is cut on the singular values of '
-                                       'Sigma^-1/2 B')
 def test_rank_of_m_is_decided_by_b():
     # B = I: M = Sigma^-1 is invertible, B M^+ B^T = Sigma, so W_c = V_T and R_T^2 = 1 for any w.
     Sigma = np.diag([1.0, 1e-12])

@@ -33,6 +33,7 @@ docs/reliability.md.
 """
 
 import math
+import sys
 import warnings
 
 from hypothesis import given, HealthCheck, settings, strategies as st
@@ -1110,3 +1111,10 @@ def check_every_answer(plant, p1, complement, log_energy, mode):
        st.sampled_from(['zoh', 'discrete']))
 def test_every_answer_is_finite_or_a_model_error(plant, p1, complement, log_energy, mode):
     check_every_answer(plant, p1, complement, log_energy, mode)
+
+
+@pytest.mark.slow
+def test_edge_sweep(run_args):
+    """The long sweep of tools/edge_cases.py: every class, more sizes and seeds."""
+    from support import edge_sweep
+    assert edge_sweep.main(sys.modules[__name__], run_args('edge')) == 0
