@@ -55,7 +55,7 @@ def seed_value(text):
 
 
 def check_list(text):
-    """Parse ``1,3,5`` into check numbers in 1-7 (argparse type)."""
+    """Parse ``1,3,5`` into check numbers in 1-8 (argparse type)."""
     try:
         numbers = sorted({int(item) for item in text.split(',') if item.strip()})
     except ValueError:
@@ -109,6 +109,8 @@ def format_report(report, source, verbose=False):
         f'{SE_MULTIPLE:g} SE',
     ]
     lines.extend(f'  note: {note}' for note in setup.notes)
+    lines.extend(f'  skipped: check {number} ({CHECKS[number]}): {reason}'
+                 for number, reason in sorted(report.skipped.items()))
     width = max(len(check.name) for check in report.checks)
     lines.append(f'  #  {"check":<{width}}  {"value":>15}  {"expected":>17}  {"SE":>9}  result')
     for check in report.checks:
@@ -182,7 +184,8 @@ def register(subparsers, parent):
                      help='random seed; the same seed gives the same numbers (default: 0)')
     sub.add_argument('--checks', type=check_list, metavar='LIST',
                      help='run only these checks, e.g. 1,3 (default: all: '
-                          + '; '.join(f'{k} {v}' for k, v in CHECKS.items()) + ')')
+                          + '; '.join(f'{k} {v}' for k, v in CHECKS.items())
+                          + '; check 8 by default only when the model has a sample time)')
     sub.add_argument('--json', action='store_true', help='print one JSON object')
     sub.add_argument('--report', metavar='DIR',
                      help='write report.md and PNG figures to DIR')

@@ -14,6 +14,7 @@ from matplotlib.figure import Figure
 import numpy as np
 from scipy.stats import norm
 
+from .feedback import feedback_answer
 from .halfspace import check_halfspace
 from .outcome import SE_MULTIPLE
 from .request import baseline_arguments
@@ -21,9 +22,11 @@ from .sampling import sampling_curve
 from .simulations import SimulationCache
 from .. import simulation
 from ..engine import ModelError
+from ..engine.feedback_tradeoff import tradeoff
+from ..simulation.closed_loop import ENERGY
 
 #: File names of the figures (prefixed by ``name_`` when a name is given).
-FIGURES = ('tradeoff', 'horizon', 'sampling', 'histogram')
+FIGURES = ('tradeoff', 'feedback', 'horizon', 'sampling', 'histogram')
 #: Number of simulated points on the trade-off curve.
 TRADEOFF_POINTS = 5
 
@@ -115,6 +118,60 @@ def plot_tradeoff(data, setup, run=''):
     bottom.legend(loc='lower right', fontsize=8)
     figure.tight_layout()
     return figure
+
+
+def feedback_data(report, points=200):
+    """
+    Open-loop and feedback energies against p1 (continuous), the kl floor, and check 8.
+
+    Returns
+    -------
+    dict
+        ``p1``, ``open``, ``feedback``, ``kl`` (arrays over p1 from p0 to beyond the
+        target); ``answer`` (the closed-loop answer of the request: its sampled
+        energies); ``simulated`` (check 8's ``(event, energy)`` estimates, or None).
+
+    """
+    setup = report.setup
+    p0, p1 = setup.baseline.p, setup.target.p
+    end = 1.0 - (1.0 - p1) / 3.0 if p1 >= p0 else p1 / 3.0
+    targets = np.linspace(p0, end, points + 1)[1:]
+    cache = setup.solver.cache
+    horizon = setup.model.horizon
+    curve = tradeoff(setup.model, cache.effort, cache.horizon(horizon), setup.baseline,
+                     p1=targets)
+    closed = report.data.get('feedback')
+    simulated = None
+    if closed is not None:
+        simulated = (closed.result['event'], closed.result[ENERGY])
+    answer = closed.answer if closed is not None else feedback_answer(setup)
+    return {'p1': np.asarray(curve.p1), 'open': np.asarray(curve.e_open),
+            'feedback': np.asarray(curve.e_feedback), 'kl': np.asarray(curve.kl),
+            'answer': answer, 'simulated': simulated}
+
+
+def plot_feedback(data, setup, run=''):
+    """Open-loop and feedback energy against p1 with the kl floor dashed, and check 8's point."""
+    figure = _new_figure()
+    axes = figure.subplots()
+    axes.plot(data['p1'], data['open'], color='C0', label='open loop E_min(p1)')
+    axes.plot(data['p1'], data['feedback'], color='C1', label='feedback e_min_feedback(p1)')
+    axes.plot(data['p1'], data['kl'], color='0.35', ls='--', label='kl(p1 || p0) floor')
+    result = data['answer'].result
+    p1, dt = setup.target.p, setup.sample_time
+    axes.plot([p1], [result.e_min_zoh], 's', color='C0', mfc='none',
+              label=f'open-loop ZOH plan, dt = {dt:.3g} s')
+    axes.plot([p1], [result.e_min_feedback_zoh], 's', color='C1', mfc='none',
+              label=f'sampled feedback optimum, dt = {dt:.3g} s')
+    if data['simulated'] is not None:
+        event, energy = data['simulated']
+        axes.errorbar([event.value], [energy.value], xerr=[SE_MULTIPLE * event.se],
+                      yerr=[SE_MULTIPLE * energy.se], fmt='o', color='C3', capsize=3,
+                      label=f'simulated closed loop, +-{SE_MULTIPLE:g} SE')
+    axes.axvline(p1, color='0.6', lw=0.8, ls=':')
+    return _labelled(figure, axes, 'target probability p1', 'energy E (KL, dimensionless)',
+                     f'Feedback against open loop (p0 = {setup.baseline.p:.4g})', run,
+                     grid=True)
 
 
 def horizon_data(report, points=40):
@@ -269,6 +326,7 @@ def _markdown(report, source, files):
         lines += ['', '## Notes', ''] + [f'- {note}' for note in setup.notes]
     captions = {
         'tradeoff': 'Energy-probability trade-off: E_min against p1 with simulated points',
+        'feedback': 'Feedback against open loop: energies against p1, the kl floor dashed',
         'horizon': 'Minimal energy against the horizon T',
         'sampling': 'Sampled energies against the sample time, rule of thumb marked',
         'histogram': 'Histogram of w^T X_T with and without the plan',
@@ -282,7 +340,7 @@ def _markdown(report, source, files):
 
 def write_report(report, directory, name=None, source=None, progress=None, should_stop=None):
     """
-    Write ``report.md`` and the four PNG figures of a validation into ``directory``.
+    Write ``report.md`` and the five PNG figures of a validation into ``directory``.
 
     Parameters
     ----------
@@ -327,6 +385,8 @@ def write_report(report, directory, name=None, source=None, progress=None, shoul
     trade = tradeoff_data(report, progress=part(0.2, 0.8), should_stop=should_stop)
     run = run_label(report, source or 'model')
     files['tradeoff'] = _save(plot_tradeoff(trade, setup, run), path('tradeoff'))
+    files['feedback'] = _save(plot_feedback(feedback_data(report), setup, run),
+                              path('feedback'))
     files['horizon'] = _save(plot_horizon(horizon_data(report), setup, run), path('horizon'))
     curve = report.data.get('sampling') or sampling_curve(setup)
     files['sampling'] = _save(plot_sampling(curve, setup, run), path('sampling'))

@@ -47,6 +47,8 @@ class ValidationSetup:
         ``w^T e^{A T} x0``, the mean of ``w^T X_T`` without control.
     notes : tuple of str
         What the validation chose (sample time, threshold).
+    sample_time_given : bool
+        The model came with its own sample time (else ``T / DEFAULT_STEPS``).
 
     """
 
@@ -57,6 +59,7 @@ class ValidationSetup:
     energy: object
     mean0: float
     notes: Tuple[str, ...] = ()
+    sample_time_given: bool = True
 
     @property
     def model(self):
@@ -118,7 +121,8 @@ def prepare(solver, p1=None, q1=None, p0=None, q0=None):
     """
     model = solver.model
     notes = []
-    if model.sample_time is None:
+    given = model.sample_time is not None
+    if not given:
         dt = model.horizon / DEFAULT_STEPS
         model = model.replace(sample_time=dt)
         notes.append(f'the model has no sample time; T/{DEFAULT_STEPS} = {dt:.6g} s is used')
@@ -143,7 +147,8 @@ def prepare(solver, p1=None, q1=None, p0=None, q0=None):
     if not energy.feasible:
         raise ModelError('w', energy.reason)
     return ValidationSetup(solver=solver, probabilities=probabilities, target=target,
-                           baseline=baseline, energy=energy, mean0=mean0, notes=tuple(notes))
+                           baseline=baseline, energy=energy, mean0=mean0, notes=tuple(notes),
+                           sample_time_given=given)
 
 
 def seed_sequence(seed, *key):

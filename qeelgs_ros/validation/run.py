@@ -1,8 +1,10 @@
 """
 A validation run: the selected checks on one request, with one progress scale.
 
-:data:`CHECKS` lists the seven checks (number -> title) from their modules;
-:func:`run_validation` runs a selection and returns a :class:`ValidationReport`;
+:data:`CHECKS` lists the eight checks (number -> title) from their modules;
+:func:`run_validation` runs a selection and returns a :class:`ValidationReport`
+(check 8, the closed loop, runs by default only when the model has a sample
+time: its policy acts at the samples);
 :func:`validate_quick` runs checks 1-3 and returns the figures of the node's
 ``~/validate`` action.  A statistical check passes when the prediction lies
 within :data:`SE_MULTIPLE` standard errors of the estimate; with 22 such tests
@@ -15,7 +17,7 @@ from dataclasses import dataclass, field
 import math
 from typing import Callable, Optional, Tuple
 
-from . import continuous, events, halfspace, kl, optimality, sampling, stress
+from . import continuous, events, feedback, halfspace, kl, optimality, sampling, stress
 from .outcome import Check, FAIL, finite_or_none, SE_MULTIPLE
 from .progress import stop_requested, Tracker
 from .request import check_paths, DEFAULT_PATHS, MAX_PATHS, prepare, ValidationSetup
@@ -28,10 +30,12 @@ __all__ = ['CHECKS', 'DEFAULT_PATHS', 'FAILED', 'INCONCLUSIVE', 'MAX_PATHS', 'PA
            'ValidationReport']
 
 #: The check modules in the order they run.
-MODULES = (halfspace, continuous, kl, optimality, events, stress, sampling)
-#: Number -> title of the seven checks.
+MODULES = (halfspace, continuous, kl, optimality, events, stress, sampling, feedback)
+#: Number -> title of the eight checks.
 CHECKS = {module.NUMBER: module.TITLE for module in MODULES}
 _BY_NUMBER = {module.NUMBER: module for module in MODULES}
+#: Checks that run by default only when the model has its own sample time.
+SAMPLED_ONLY = (feedback.NUMBER,)
 #: The outcomes of a run (:attr:`ValidationReport.status`).
 PASSED, FAILED, INCONCLUSIVE = 'passed', 'failed', 'inconclusive'
 #: Smallest share of the progress scale of a check [path-steps per path per ZOH step].
@@ -52,7 +56,10 @@ class ValidationReport:
     seed : int
     setup : ValidationSetup
     data : dict
-        Material for plots: 'histograms' (check 1), 'sampling' (check 7), 'grid' (checks 2-3).
+        Material for plots: 'histograms' (check 1), 'sampling' (check 7), 'grid' (checks 2-3),
+        'feedback' (check 8: the closed-loop answer and its simulation).
+    skipped : dict of int to str
+        Checks of the default selection that did not run, with the reason.
 
     """
 
@@ -62,6 +69,7 @@ class ValidationReport:
     seed: int
     setup: ValidationSetup = field(repr=False, compare=False)
     data: dict = field(default_factory=dict, repr=False, compare=False)
+    skipped: dict = field(default_factory=dict)
 
     @property
     def status(self):
@@ -99,19 +107,43 @@ class ValidationReport:
             'horizon': setup.model.horizon, 'sample_time': setup.sample_time, 'steps': setup.steps,
             'threshold': setup.model.threshold, 'se_multiple': SE_MULTIPLE,
             'notes': list(setup.notes),
+            'skipped': [{'number': number, 'title': CHECKS[number], 'reason': reason}
+                        for number, reason in sorted(self.skipped.items())],
+            **self._feedback_figures(),
         }
+
+    def _feedback_figures(self):
+        """Return the engine's closed-loop figures of check 8 (empty when it did not run)."""
+        closed = self.data.get('feedback')
+        if closed is None:
+            return {}
+        figures = closed.answer.result
+        return {key: finite_or_none(getattr(figures, key))
+                for key in ('e_min_feedback', 'e_min_feedback_zoh', 'kl_floor',
+                            'feedback_ratio')}
 
 
 def _selected(checks):
     if checks is None:
         return tuple(CHECKS)
+    wanted = f'expected check numbers 1-{len(CHECKS)}, got {checks!r}'
     try:
         chosen = sorted({int(c) for c in checks})
     except (TypeError, ValueError):
-        raise ModelError('checks', f'expected check numbers 1-7, got {checks!r}') from None
+        raise ModelError('checks', wanted) from None
     if not chosen or chosen[0] < 1 or chosen[-1] > len(CHECKS):
-        raise ModelError('checks', f'expected check numbers 1-7, got {checks!r}')
+        raise ModelError('checks', wanted)
     return tuple(chosen)
+
+
+def _skipped(setup, checks):
+    """Return the default checks that need the model's own sample time, with the reason."""
+    if checks is not None or setup.sample_time_given:
+        return {}
+    return {number: ('the model has no sample time and the feedback policy acts at the '
+                     f'samples; give sample_time, or select it (--checks {number}) to use '
+                     f'T/{setup.steps}')
+            for number in SAMPLED_ONLY}
 
 
 def _planned_costs(setup, chosen, fine_steps):
@@ -130,6 +162,8 @@ def _report_data(cache):
         data['sampling'] = cache.sampling
     if cache.grid is not None:
         data['grid'] = cache.grid
+    if cache.feedback is not None:
+        data['feedback'] = cache.feedback
     return data
 
 
@@ -138,7 +172,7 @@ def run_validation(solver, p1=None, q1=None, p0=None, q0=None, paths=DEFAULT_PAT
                    should_stop: Optional[Callable[[], bool]] = None, checks=None,
                    hold_target=False):
     """
-    Run the selected checks (all seven by default) on one request.
+    Run the selected checks (all eight by default) on one request.
 
     Parameters
     ----------
@@ -160,7 +194,8 @@ def run_validation(solver, p1=None, q1=None, p0=None, q0=None, paths=DEFAULT_PAT
         Checked between chunks and checks; when it returns True,
         :class:`Stopped` is raised with ``checks`` (those finished).
     checks : iterable of int, optional
-        Subset of 1-7.
+        Subset of 1-8.  By default all, except check 8 when the model has no
+        sample time (listed in :attr:`ValidationReport.skipped`).
     hold_target : bool
         Report the p1 estimate of check 1 as the running estimate throughout.
 
@@ -179,6 +214,8 @@ def run_validation(solver, p1=None, q1=None, p0=None, q0=None, paths=DEFAULT_PAT
     paths = check_paths(paths)
     chosen = _selected(checks)
     setup = prepare(solver, p1=p1, q1=q1, p0=p0, q0=q0)
+    skipped = _skipped(setup, checks)
+    chosen = tuple(number for number in chosen if number not in skipped)
     cache = SimulationCache()
     if continuous.NUMBER in chosen or kl.NUMBER in chosen:
         cache.grid = continuous.fine_grid(setup, paths)
@@ -202,7 +239,8 @@ def run_validation(solver, p1=None, q1=None, p0=None, q0=None, paths=DEFAULT_PAT
         final = tracker.held if hold_target and tracker.held else (math.nan, math.nan)
         progress(1.0, *final)
     return ValidationReport(passed=all(c.passed for c in results), checks=tuple(results),
-                            paths=paths, seed=int(seed), setup=setup, data=_report_data(cache))
+                            paths=paths, seed=int(seed), setup=setup, data=_report_data(cache),
+                            skipped=skipped)
 
 
 @dataclass(frozen=True)

@@ -40,6 +40,8 @@ class SimulationCache:
         The matched filter on the fine grid (checks 2 and 3).
     grid : FineGrid or None
     sampling : SamplingCurve or None
+    feedback : ClosedLoopRun or None
+        The engine's feedback policy in the closed loop (check 8).
 
     """
 
@@ -49,6 +51,7 @@ class SimulationCache:
     continuous: Optional[SimulationResult] = None
     grid: Optional[object] = None
     sampling: Optional[object] = None
+    feedback: Optional[object] = None
 
     def histograms(self):
         """``{'plan', 'baseline'}`` histograms of ``w^T X_T``, or None before check 1."""

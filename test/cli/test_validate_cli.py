@@ -98,7 +98,7 @@ def test_bad_file_exits_2(capsys, tmp_path):
 
 
 @pytest.mark.parametrize('args', [
-    ['--p1', '0.9', '--checks', '8'],
+    ['--p1', '0.9', '--checks', '9'],
     ['--p1', '0.9', '--checks', 'x'],
     ['--p1', '0.9', '--paths', '0'],
     ['--p1', '0.9', '--paths', '2.5'],

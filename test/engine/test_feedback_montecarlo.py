@@ -11,11 +11,12 @@ import dataclasses
 
 import numpy as np
 import pytest
+from qeelgs_ros.simulation import halfspace
+from qeelgs_ros.simulation.closed_loop import ENERGY, simulate_feedback
 from test_feedback import answer, drone, kappa_constant, planar
 
-#: Paths per check (run in chunks, so memory stays bounded).
+#: Paths per check (the simulation runs them in chunks, so memory stays bounded).
 PATHS = 40000
-CHUNK = 10000
 
 
 def simulate(model, sampled, policy, paths=PATHS, seed=0):
@@ -25,32 +26,11 @@ def simulate(model, sampled, policy, paths=PATHS, seed=0):
     The event is ``w^T x_N >= policy.offset``: the threshold at which the baseline is
     the p0 the policy was computed for (the model's threshold when p0 is the model's).
     """
-    chain = sampled.chain
-    values, vectors = np.linalg.eigh(chain.Sigma_d)
-    root = vectors * np.sqrt(np.maximum(values, 0.0))
-    initial = None
-    if model.P0 is not None:
-        values, vectors = np.linalg.eigh(model.P0)
-        initial = vectors * np.sqrt(np.maximum(values, 0.0))
-    rng = np.random.default_rng(seed)
-    n = model.state_dim
-    events, energies = [], []
-    for start in range(0, paths, CHUNK):
-        count = min(CHUNK, paths - start)
-        x = np.tile(model.x0, (count, 1))
-        if initial is not None:
-            x = x + rng.standard_normal((count, n)) @ initial.T
-        energy = np.zeros(count)
-        for k in range(policy.steps):
-            u = policy.commands(k, x)
-            energy += 0.5 * np.einsum('pi,ij,pj->p', u, policy.weight, u)
-            x = x @ chain.A_d.T + u @ chain.B_d.T + rng.standard_normal((count, n)) @ root.T
-        events.append(x @ model.w >= policy.offset)
-        energies.append(energy)
-    event = np.concatenate(events).astype(float)
-    energy = np.concatenate(energies)
-    return (event.mean(), event.std(ddof=1) / np.sqrt(paths), energy.mean(),
-            energy.std(ddof=1) / np.sqrt(paths))
+    result = simulate_feedback(sampled.chain, policy, paths, seed=seed,
+                               statistics={'event': halfspace(model.w, policy.offset)},
+                               x0=model.x0, P0=model.P0)
+    event, energy = result['event'], result[ENERGY]
+    return event.value, event.se, energy.value, energy.se
 
 
 CASES = {

@@ -2,7 +2,8 @@
 
 from qeelgs_ros.engine import Model, Solver
 from qeelgs_ros.validation import run_validation
-from qeelgs_ros.validation.report import (horizon_data, plot_histogram, plot_horizon,
+from qeelgs_ros.validation.report import (feedback_data, horizon_data, plot_feedback,
+                                          plot_histogram, plot_horizon,
                                           plot_sampling, plot_tradeoff, run_label,
                                           tradeoff_data, write_report)
 from validation_cases import DRONE
@@ -40,3 +41,23 @@ def test_the_markdown_report_states_an_inconclusive_run(tmp_path):
     assert '**INCONCLUSIVE**' in text
     assert '| INCONCLUSIVE |' in text and '| PASS |' in text
     assert f'`--paths {report.paths_needed}` would decide them' in text
+
+
+def test_the_feedback_figure_is_written_with_check_8(tmp_path):
+    report = run_validation(Solver(Model.create(**DRONE)), p1=0.9, p0=0.7, paths=2000,
+                            seed=0, checks=(8,))
+    data = feedback_data(report, points=40)
+    # Feedback lies below the open loop and above the kl floor along the whole curve.
+    assert (data['feedback'] < data['open']).all()
+    assert (data['kl'] <= data['feedback'] * (1 + 1e-9)).all()
+    assert data['simulated'] is not None
+    figure = plot_feedback(data, report.setup, run_label(report, 'drone.yaml'))
+    labels = [line.get_label() for line in figure.axes[0].get_lines()]
+    assert any('kl' in label for label in labels)
+    dashed = [line for line in figure.axes[0].get_lines() if 'kl' in line.get_label()]
+    assert dashed[0].get_linestyle() == '--'
+    files = write_report(report, str(tmp_path), name='drone', source='drone.yaml')
+    png = open(files['feedback'], 'rb').read()
+    assert len(png) > 10_000 and png[:8] == b'\x89PNG\r\n\x1a\n'
+    text = open(files['report'], encoding='utf-8').read()
+    assert '](drone_feedback.png)' in text and '| 8 | feedback_energy |' in text

@@ -45,7 +45,7 @@ def test_run_validation_report_and_determinism():
 def test_run_validation_rejects_bad_input():
     solver = Solver(Model.create(**DRONE))
     with pytest.raises(ModelError, match='checks'):
-        run_validation(solver, p1=0.9, checks=(8,))
+        run_validation(solver, p1=0.9, checks=(9,))
     with pytest.raises(ModelError, match='paths'):
         run_validation(solver, p1=0.9, paths=0)
     with pytest.raises(ModelError, match='p1'):
