@@ -103,8 +103,8 @@ def test_run_validation_carries_check_8_in_its_record():
     assert record['skipped'] == []
     figures = report.data['feedback'].answer.result
     assert record['e_min_feedback_zoh'] == figures.e_min_feedback_zoh
-    assert [c['name'] for c in record['checks']][:2] == ['feedback_probability',
-                                                          'feedback_energy']
+    names_ = [c['name'] for c in record['checks']]
+    assert names_[:2] == ['feedback_probability', 'feedback_energy']
 
 
 def test_run_validation_skips_check_8_without_a_sample_time():
