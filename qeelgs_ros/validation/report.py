@@ -154,8 +154,9 @@ def plot_feedback(data, setup, run=''):
     """Open-loop and feedback energy against p1 with the kl floor dashed, and check 8's point."""
     figure = _new_figure()
     axes = figure.subplots()
-    axes.plot(data['p1'], data['open'], color='C0', label='open loop E_min(p1)')
-    axes.plot(data['p1'], data['feedback'], color='C1', label='feedback e_min_feedback(p1)')
+    axes.plot(data['p1'], data['open'], color='C0', label='open loop E_min(p1), continuous')
+    axes.plot(data['p1'], data['feedback'], color='C1',
+              label='feedback e_min_feedback(p1), continuous')
     axes.plot(data['p1'], data['kl'], color='0.35', ls='--', label='kl(p1 || p0) floor')
     result = data['answer'].result
     p1, dt = setup.target.p, setup.sample_time

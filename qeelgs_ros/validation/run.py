@@ -7,8 +7,9 @@ A validation run: the selected checks on one request, with one progress scale.
 time: its policy acts at the samples);
 :func:`validate_quick` runs checks 1-3 and returns the figures of the node's
 ``~/validate`` action.  A statistical check passes when the prediction lies
-within :data:`SE_MULTIPLE` standard errors of the estimate; with 22 such tests
-in a full run, the chance of a false alarm is about 22 * 6.3e-5 = 1.4e-3.
+within :data:`SE_MULTIPLE` standard errors of the estimate; with 24 such tests
+in a full run (and one one-sided test of check 8), the chance of a false alarm
+is about 25 * 6.3e-5 = 1.6e-3.
 Every check is seeded from ``SeedSequence(seed)`` with its own spawn key, so a
 seed gives the same numbers whichever checks are run.
 """

@@ -62,12 +62,18 @@ def test_kappa_constant_sampled_optimum_lies_above_the_floor():
 
 
 def test_check_8_fails_for_a_policy_with_alpha_scaled_by_0_8(setup):
+    """0.8 alpha reaches about 0.87 at about 0.58: 13 and 90 SE off at 20000 paths."""
     policy = feedback_answer(setup).policy
     wrong = dataclasses.replace(policy, alpha=0.8 * policy.alpha)
     checks = names(check_feedback(setup, PATHS, seed=0, policy=wrong))
-    assert not (checks['feedback_probability'].passed and checks['feedback_energy'].passed)
-    assert not checks['feedback_probability'].passed
-    assert checks['feedback_probability'].status == 'fail'
+    for name in ('feedback_probability', 'feedback_energy'):
+        assert checks[name].status == 'fail', name
+    assert checks['feedback_probability'].value == pytest.approx(0.873, abs=0.01)
+    # The engine's own evaluation of the wrong policy agrees with the simulation.
+    energy, probability, _ = wrong.evaluate(feedback_answer(setup).frame.start)
+    assert abs(checks['feedback_probability'].value - probability) <= (
+        4 * checks['feedback_probability'].se)
+    assert abs(checks['feedback_energy'].value - energy) <= 4 * checks['feedback_energy'].se
 
 
 def test_check_8_is_inconclusive_for_a_tail_target_with_too_few_paths():
