@@ -14,6 +14,8 @@ default only when the model has a sample time: the policy acts at the samples.
 from dataclasses import dataclass
 import math
 
+import numpy as np
+
 from .outcome import Check, paths_for_events, SE_MULTIPLE, statistical
 from .request import check_paths, DEFAULT_PATHS, seed_sequence
 from .simulations import cached
@@ -67,8 +69,22 @@ class ClosedLoopRun:
     result: simulation.SimulationResult
 
 
+@dataclass(frozen=True)
+class _NoControl:
+    """The policy of a target equal to the baseline: no command at all."""
+
+    steps: int
+    weight: np.ndarray
+
+    def commands(self, k, states):
+        return np.zeros((states.shape[0], self.weight.shape[0]))
+
+
 def _simulate(setup, policy, paths, seed, progress, should_stop):
     model = setup.model
+    if policy is None:
+        m = model.input_dim
+        policy = _NoControl(setup.steps, np.eye(m))
     return simulate_feedback(
         setup.chain, policy, paths, seed=seed_sequence(seed, SEED_KEY),
         statistics={'event': simulation.halfspace(model.w, model.threshold)}, x0=model.x0,
@@ -120,11 +136,13 @@ def check_feedback(setup, paths=DEFAULT_PATHS, seed=0, policy=None, progress=Non
     needed = paths_for_events(setup.target)
     where = (f'{paths} closed-loop paths of the exact chain, dt = {setup.sample_time:.6g} s, '
              f'N = {setup.steps}')
-    grid_error = figures.e_min_feedback_zoh_grid_error
+    # Without a policy (p1 = p0) nothing is commanded and the optimum is 0.
+    optimum = figures.e_min_feedback_zoh if answer.policy is not None else 0.0
+    grid_error = figures.e_min_feedback_zoh_grid_error or 0.0
     checks = [
         statistical('feedback_probability', NUMBER, event, setup.target,
                     f'P(w^T X_T >= a) under {source}; {where}'),
-        statistical('feedback_energy', NUMBER, energy, figures.e_min_feedback_zoh,
+        statistical('feedback_energy', NUMBER, energy, optimum,
                     f'mean energy 1/2 sum_k U_k^T (dt M) U_k under {source} against the '
                     f'sampled optimum e_min_feedback_zoh (grid error {grid_error:.1e}; '
                     f'continuous e_min_feedback = {figures.e_min_feedback:.8g}, '

@@ -157,3 +157,11 @@ def test_cli_runs_check_8_and_carries_it_in_json(capsys):
                  '--paths', '4000'])
     out = capsys.readouterr().out
     assert code == 0 and '8  feedback_below_open_loop' in out
+
+
+def test_check_8_for_a_target_equal_to_the_baseline_commands_nothing():
+    setup = prepare(Solver(Model.create(**DRONE)), p1=0.7, p0=0.7)
+    checks = names(check_feedback(setup, 4000, seed=0))
+    assert set(checks) == {'feedback_probability', 'feedback_energy'}
+    assert_all_pass(checks.values())
+    assert checks['feedback_energy'].value == 0.0
