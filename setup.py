@@ -25,6 +25,7 @@ setup(
     entry_points={
         'console_scripts': [
             'qeelgs_node = qeelgs_ros.node.main:main',
+            'qeelgs_lifecycle_node = qeelgs_ros.node.main:lifecycle_main',
             'qeelgs = qeelgs_ros.cli.main:main',
         ],
     },

@@ -7,10 +7,12 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from .spinning import GONE
 from ..engine import ModelError
 
-__all__ = ['DIAGNOSTIC_NAME', 'DiagnosticsCallbacks', 'Stats']
+__all__ = ['DiagnosticsCallbacks', 'Stats', 'diagnostic_name']
 
-#: Status name of the node on /diagnostics.
-DIAGNOSTIC_NAME = 'qeelgs: model'
+
+def diagnostic_name(node_name):
+    """Status name of a node on /diagnostics: its full name, then ``: model``."""
+    return f'{node_name}: model'
 
 
 class Stats:
@@ -51,44 +53,58 @@ class DiagnosticsCallbacks:
             self._snr_cache = (solver, snr)
         return snr
 
+    def lifecycle_state(self):
+        """Lifecycle state label for /diagnostics (``active`` for the plain node)."""
+        return 'active'
+
     def diagnostic_status(self):
         """Return the node's DiagnosticStatus: dimensions, reachability, counters, last error."""
         solver = self._solver
-        model = solver.model
         stats = self._stats
-        status = DiagnosticStatus(name=DIAGNOSTIC_NAME,
-                                  hardware_id=self.get_fully_qualified_name())
-        try:
-            snr = self._configured_snr(solver)
-            reachable, r2 = snr.reachable, snr.r2
-        except ModelError as error:
-            reachable, r2 = False, 0.0
-            stats.note(error=f'diagnostics: {error}')
-        if stats.internal_errors:
-            status.level = DiagnosticStatus.ERROR
-            status.message = f'{stats.internal_errors} internal error(s); last: {stats.last_error}'
-        elif not reachable:
-            status.level = DiagnosticStatus.WARN
-            status.message = 'the configured direction event.w is not reachable'
+        name = self.get_fully_qualified_name()
+        status = DiagnosticStatus(name=diagnostic_name(name), hardware_id=name)
+        inactive = self.inactive_reason()
+        values = {'lifecycle_state': self.lifecycle_state()}
+        if solver is None:
+            failed = self._configure_error is not None
+            status.level = DiagnosticStatus.ERROR if failed else DiagnosticStatus.WARN
+            status.message = inactive or 'no model'
         else:
-            status.level = DiagnosticStatus.OK
-            status.message = 'model loaded'
-        values = {
-            'state_dim': model.state_dim,
-            'input_dim': model.input_dim,
-            'horizon': model.horizon,
-            'sample_time': model.sample_time or 0.0,
-            'steps': model.steps or 0,
-            'reachable': str(reachable).lower(),
-            'r2': r2,
-            'x0_source': 'state topic' if self._state_estimate is not None else 'parameters',
+            model = solver.model
+            try:
+                snr = self._configured_snr(solver)
+                reachable, r2 = snr.reachable, snr.r2
+            except ModelError as error:
+                reachable, r2 = False, 0.0
+                stats.note(error=f'diagnostics: {error}')
+            if stats.internal_errors:
+                status.level = DiagnosticStatus.ERROR
+                status.message = (f'{stats.internal_errors} internal error(s); '
+                                  f'last: {stats.last_error}')
+            elif not reachable:
+                status.level = DiagnosticStatus.WARN
+                status.message = 'the configured direction event.w is not reachable'
+            else:
+                status.level = DiagnosticStatus.OK
+                status.message = 'model loaded' + (f' ({inactive})' if inactive else '')
+            values.update({
+                'state_dim': model.state_dim,
+                'input_dim': model.input_dim,
+                'horizon': model.horizon,
+                'sample_time': model.sample_time or 0.0,
+                'steps': model.steps or 0,
+                'reachable': str(reachable).lower(),
+                'r2': r2,
+                'x0_source': 'state topic' if self._state_estimate is not None else 'parameters',
+            })
+        values.update({
             'last_error': stats.last_error,
             'requests_served': stats.requests,
             'requests_refused': stats.refused,
             'plans_executed': stats.plans_executed,
             'plan_active': str(self._plan_slot.busy).lower(),
             'validation_active': str(self._validate_slot.busy).lower(),
-        }
+        })
         status.values = [KeyValue(key=key, value=repr(value) if isinstance(value, float)
                                   else str(value)) for key, value in values.items()]
         return status

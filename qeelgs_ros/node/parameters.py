@@ -55,6 +55,17 @@ _TYPE_WORDS = {
 }
 
 
+#: Array types: an empty list of any of them means [] (``ros2 param set ... "[]"`` sends an
+#: empty BOOL_ARRAY, ``ros2 param load`` of ``[]`` an empty BYTE_ARRAY).
+_ARRAY_TYPES = (Parameter.Type.BYTE_ARRAY, Parameter.Type.BOOL_ARRAY,
+                Parameter.Type.INTEGER_ARRAY, Parameter.Type.DOUBLE_ARRAY,
+                Parameter.Type.STRING_ARRAY)
+
+
+def _empty_array(parameter):
+    return parameter.type_ in _ARRAY_TYPES and len(parameter.value) == 0
+
+
 def _short(value, limit=60):
     text = repr(value)
     return text if len(text) <= limit else text[:limit - 3] + '...'
@@ -76,7 +87,7 @@ def model_value(spec, parameter):
     if kind == 'double_array':
         if type_ in (Parameter.Type.INTEGER_ARRAY, Parameter.Type.DOUBLE_ARRAY):
             return np.asarray(value, dtype=float).tolist()
-        if type_ == Parameter.Type.BYTE_ARRAY and len(value) == 0:
+        if _empty_array(parameter):
             return []
     if type_ == Parameter.Type.NOT_SET:
         if spec.required:
@@ -94,7 +105,7 @@ def normalized(spec, parameter):
         return Parameter(parameter.name, Parameter.Type.DOUBLE, float(parameter.value))
     if spec.kind == 'double_array' and (
             type_ == Parameter.Type.INTEGER_ARRAY or type_ == Parameter.Type.NOT_SET
-            or (type_ == Parameter.Type.BYTE_ARRAY and len(parameter.value) == 0)):
+            or _empty_array(parameter)):
         values = [] if parameter.value is None else np.asarray(parameter.value, float).tolist()
         return Parameter(parameter.name, Parameter.Type.DOUBLE_ARRAY, values)
     return parameter
@@ -138,6 +149,7 @@ class _Staged:
     """A validated parameter update waiting for the post-set callback."""
 
     parameters: list
+    configured: Any
     solver: Any
     touches_state: bool
     generation: int
@@ -146,29 +158,64 @@ class _Staged:
 class ParameterCallbacks:
     """The parameter side of :class:`~qeelgs_ros.node.qeelgs_node.QeelgsNode` (a mixin)."""
 
-    def declare_from_table(self):
-        """Declare every parameter, turn integers into doubles, return the warmed solver."""
+    def declare_from_table(self, tolerant=False):
+        """
+        Declare every parameter, turn integers into doubles, register the set callbacks.
+
+        A node-level value the file gives with a wrong type or out of range is
+        refused with :class:`ModelError`; with ``tolerant`` (the lifecycle node)
+        it is declared with its default instead and the reason is kept in
+        ``self._declaration_errors`` until the parameter is set again.
+        """
+        self._declaration_errors = {}
         for spec in NODE_PARAMETERS + MODEL_PARAMETERS:
             try:
                 self.declare_parameter(spec.name, spec.default, descriptor(spec))
             except ParameterException as error:
-                raise ModelError(spec.name, _declare_error(spec.name, error)) from None
+                reason = ModelError(spec.name, _declare_error(spec.name, error))
+                if not tolerant:
+                    raise reason from None
+                self.declare_parameter(spec.name, spec.default, descriptor(spec),
+                                       ignore_override=True)
+                self._declaration_errors[spec.name] = str(reason)
         for spec in NODE_PARAMETERS:
             setattr(self, NODE_ATTRIBUTES.get(spec.name, spec.name),
                     self.get_parameter(spec.name).value)
         # Registered callbacks do not exist yet: this only rewrites the stored types.  A
         # required scalar the file does not give stays without a value (setting NOT_SET
-        # would undeclare it) and is refused below as "is required".
+        # would undeclare it) and is refused by model_from_declared() as "is required".
         stored = [normalized(spec, self.get_parameter(spec.name)) for spec in MODEL_PARAMETERS]
         self.set_parameters([p for p in stored if p.type_ != Parameter.Type.NOT_SET])
-        values = {spec.name: None if parameter.type_ == Parameter.Type.NOT_SET and spec.required
-                  else model_value(spec, parameter)
-                  for spec, parameter in zip(MODEL_PARAMETERS, stored)}
-        solver = solver_for(model_from_parameters(values))
         self.add_pre_set_parameters_callback(self.pre_set_parameters_callback)
         self.add_on_set_parameters_callback(self.on_set_parameters_callback)
         self.add_post_set_parameters_callback(self.post_set_parameters_callback)
+
+    def model_from_declared(self):
+        """Return the model of the current parameters, or raise :class:`ModelError`."""
+        for reason in self._declaration_errors.values():
+            name, _, words = reason.partition(': ')
+            raise ModelError(name, words)
+        values = {}
+        for spec in MODEL_PARAMETERS:
+            parameter = self.get_parameter(spec.name)
+            values[spec.name] = (None if parameter.type_ == Parameter.Type.NOT_SET
+                                 and spec.required else model_value(spec, parameter))
+        return model_from_parameters(values)
+
+    def configure_solver(self):
+        """Build the warmed solver of the current parameters and serve it (or raise)."""
+        model = self.model_from_declared()
+        solver = solver_for(model)
+        with self._lock:
+            self._configured, self._solver = model, solver
+            self._state_estimate = None
         return solver
+
+    def release_solver(self):
+        """Forget the model, its solver (and Gramians) and the state estimate."""
+        with self._lock:
+            self._configured = self._solver = self._state_estimate = None
+        self._snr_cache = (None, None)
 
     def pre_set_parameters_callback(self, parameters):
         """Pre-set callback: store integers given for double parameters as doubles."""
@@ -197,7 +244,8 @@ class ParameterCallbacks:
     def _stage(self, parameters):
         changes = {parameter.name: model_value(_MODEL_SPECS[parameter.name], parameter)
                    for parameter in parameters if parameter.name in _MODEL_SPECS}
-        if not changes:
+        if not changes or self._configured is None:
+            # Not configured (lifecycle): values are only type-checked; configure decides.
             return SetParametersResult(successful=True)
         values = {spec.name: model_value(spec, self.get_parameter(spec.name))
                   for spec in MODEL_PARAMETERS}
@@ -207,15 +255,17 @@ class ParameterCallbacks:
         with self._lock:
             previous, estimate = self._solver, self._state_estimate
             generation = self._state_generation
+        serving = model
         if not touches_state:
-            model = with_estimate(model, estimate) or model
-        self._staged = _Staged(parameters, solver_for(model, previous=previous), touches_state,
-                               generation)
+            serving = with_estimate(model, estimate) or model
+        self._staged = _Staged(parameters, model, solver_for(serving, previous=previous),
+                               touches_state, generation)
         return SetParametersResult(successful=True)
 
     def post_set_parameters_callback(self, parameters):
         """Post-set callback: swap in the staged solver and update the node-level values."""
         for parameter in parameters:
+            self._declaration_errors.pop(parameter.name, None)
             if parameter.name in NODE_ATTRIBUTES:
                 setattr(self, NODE_ATTRIBUTES[parameter.name], parameter.value)
         staged, self._staged = self._staged, None
@@ -239,7 +289,7 @@ class ParameterCallbacks:
                         'using initial_state.* again')
                 elif self._state_generation != staged.generation:
                     solver = solver.with_model(updated)
-            self._solver = solver
+            self._configured, self._solver = staged.configured, solver
         model = solver.model
         self.get_logger().info(
             f'parameters applied: n = {model.state_dim}, m = {model.input_dim}, '

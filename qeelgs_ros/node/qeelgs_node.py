@@ -15,41 +15,41 @@ Interfaces (``~`` is the node's name, ``/qeelgs`` by default)::
     publishes  ~/control_trajectory (reliable, transient local, depth 1)
                ~/control_command (std_msgs/Float64MultiArray, one per ZOH step)
                /diagnostics (diagnostic_msgs/DiagnosticArray)
-    subscribes ~/state (qeelgs_interfaces/StateEstimate; best effort, depth 1)
+    subscribes ~/state (qeelgs_interfaces/StateEstimate; reliable, keep last 10)
 
 This class wires the interfaces; the callbacks live in one module per job
-(:mod:`.parameters`, :mod:`.queries`, :mod:`.execute`, :mod:`.validate_action`,
-:mod:`.diagnostics`).  The three scalar queries are served by a hidden helper
-node (``_<name>_queries``, same namespace, service names under this node's
-name) spun by a SingleThreadedExecutor of its own; everything else runs on
-the node's MultiThreadedExecutor.  See ``docs/node.md``.
+(:mod:`.parameters`, :mod:`.queries`, :mod:`.goal_checks`, :mod:`.execute`,
+:mod:`.validate_action`, :mod:`.state_estimate`, :mod:`.diagnostics`).  All of
+them are this node's own; the three scalar queries are in
+:attr:`QeelgsNode.query_group`, which a :class:`~.spinning.GroupExecutor` in a
+thread of its own serves, everything else runs on the node's
+MultiThreadedExecutor (see :func:`qeelgs_ros.node.main.run` and ``docs/node.md``).
 """
 
-import threading
-
 from diagnostic_msgs.msg import DiagnosticArray
-import numpy as np
 from qeelgs_interfaces.action import ExecutePlan, Validate
 from qeelgs_interfaces.msg import ControlTrajectory, StateEstimate
 from qeelgs_interfaces.srv import PlanTrajectory
-import rclpy
-from rclpy.action import ActionServer, GoalResponse
+from rclpy.action import ActionServer
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
 
-from .diagnostics import DIAGNOSTIC_NAME, DiagnosticsCallbacks, Stats
+from .diagnostics import DiagnosticsCallbacks
 from .execute import ExecuteCallbacks
+from .goal_checks import GoalCheckCallbacks
 from .goals import GoalSlot
+from .lifetime import LifetimeCallbacks
 from .parameters import INITIAL_STATE_PARAMETERS, ParameterCallbacks
 from .queries import QueryCallbacks, SCALAR_QUERIES
-from .spinning import Spinner
+from .spinning import Spinner, ThreadCallbackGroup
+from .state_estimate import STATE_QOS, StateCallbacks
 from .validate_action import ValidateCallbacks
 from ..engine import ModelError
 
-__all__ = ['DIAGNOSTIC_NAME', 'INITIAL_STATE_PARAMETERS', 'NODE_NAME', 'QeelgsNode',
-           'SERVICE_QOS', 'Spinner', 'main']
+__all__ = ['INITIAL_STATE_PARAMETERS', 'NODE_NAME', 'QeelgsNode', 'SERVICE_QOS', 'Spinner',
+           'main']
 
 #: Default node name.
 NODE_NAME = 'qeelgs'
@@ -60,18 +60,17 @@ SERVICE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
 _LATCHED = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
                       reliability=ReliabilityPolicy.RELIABLE,
                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
-_STATE_QOS = QoSProfile(depth=1, history=HistoryPolicy.KEEP_LAST,
-                        reliability=ReliabilityPolicy.BEST_EFFORT)
 
 
-class QeelgsNode(ParameterCallbacks, QueryCallbacks, ExecuteCallbacks, ValidateCallbacks,
-                 DiagnosticsCallbacks, Node):
+class QeelgsNode(ParameterCallbacks, QueryCallbacks, GoalCheckCallbacks, ExecuteCallbacks,
+                 ValidateCallbacks, StateCallbacks, DiagnosticsCallbacks, LifetimeCallbacks, Node):
     """
     Serve the engine: parameters -> model, services, plans, command stream, diagnostics.
 
-    Spin it with a MultiThreadedExecutor and spin :attr:`query_node` (the helper
-    node of ``~/compute_min_energy``, ``~/compute_snr`` and
-    ``~/compute_probability``) too, as :func:`qeelgs_ros.node.main.main` does.
+    Spin it with a MultiThreadedExecutor and serve :attr:`query_group` (the
+    services ``~/compute_min_energy``, ``~/compute_snr`` and
+    ``~/compute_probability``) with a :class:`~.spinning.GroupExecutor`, as
+    :func:`qeelgs_ros.node.main.run` does.
 
     Parameters
     ----------
@@ -90,14 +89,10 @@ class QeelgsNode(ParameterCallbacks, QueryCallbacks, ExecuteCallbacks, ValidateC
 
     def __init__(self, node_name=NODE_NAME, **kwargs):
         super().__init__(node_name, **kwargs)
-        self._lock = threading.Lock()
-        self._stats = Stats()
-        self._staged = None
-        self._state_estimate = None
-        self._state_generation = 0
-        self._snr_cache = (None, None)
+        self.init_node_state()
         try:
-            self._solver = self.declare_from_table()
+            self.declare_from_table()
+            self.configure_solver()
         except ModelError:
             self.destroy_node()
             raise
@@ -108,9 +103,10 @@ class QeelgsNode(ParameterCallbacks, QueryCallbacks, ExecuteCallbacks, ValidateC
             f'dt = {model.sample_time!r}')
 
     def _create_interfaces(self):
-        # Queries read an immutable solver whose Gramian cache is thread-safe: reentrant
-        # (the query executor is single-threaded, but any executor may spin query_node).
-        self._query_group = ReentrantCallbackGroup()
+        # The scalar queries read an immutable solver whose Gramian cache is thread-safe.
+        # Their group is served by a GroupExecutor of its own (a wait set of four entities,
+        # the answer computed in the thread that waited for the request).
+        self.query_group = ThreadCallbackGroup()
         # Goal, cancel and result requests of the actions; the goals themselves run as
         # executor tasks outside any group, one at a time per action (GoalSlot).
         self._plan_group = MutuallyExclusiveCallbackGroup()
@@ -123,19 +119,11 @@ class QeelgsNode(ParameterCallbacks, QueryCallbacks, ExecuteCallbacks, ValidateC
         self._command_pub = self.create_publisher(Float64MultiArray, '~/control_command', 10)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
 
-        # The scalar queries live on a helper node with its own executor (see main()): its
-        # wait set is four entities, and the answer is computed in the thread that waited
-        # for the request.  Their names are this node's (~/compute_min_energy, ...).
-        self.query_node = rclpy.create_node(
-            f'_{self.get_name()}_queries', namespace=self.get_namespace(), context=self.context,
-            start_parameter_services=False, enable_rosout=False, use_global_arguments=False)
-        base = self.get_fully_qualified_name()
         self._query_services = [
-            self.query_node.create_service(
-                srv_type, f'{base}/{name}', getattr(self, f'{name}_callback'),
-                qos_profile=SERVICE_QOS, callback_group=self._query_group)
+            self.create_service(srv_type, f'~/{name}', getattr(self, f'{name}_callback'),
+                                qos_profile=SERVICE_QOS, callback_group=self.query_group)
             for name, (srv_type, _, _) in SCALAR_QUERIES.items()]
-        # Plans can be large (up to max_plan_steps rows): on this node's executor, so a big
+        # Plans can be large (up to max_plan_steps rows): on the node's executor, so a big
         # plan never delays the scalar queries.
         self._plan_service = self.create_service(
             PlanTrajectory, '~/plan_trajectory', self.plan_trajectory_callback,
@@ -143,97 +131,29 @@ class QeelgsNode(ParameterCallbacks, QueryCallbacks, ExecuteCallbacks, ValidateC
 
         self._plan_slot = GoalSlot()
         self._validate_slot = GoalSlot()
-        self._busy = threading.Condition()
-        self._busy_count = 0
         self._execute_server = ActionServer(
             self, ExecutePlan, '~/execute_plan', execute_callback=self.execute_plan_callback,
-            goal_callback=lambda goal: GoalResponse.ACCEPT,
+            goal_callback=self.execute_plan_goal_callback,
             handle_accepted_callback=self._plan_slot.accept,
             cancel_callback=self._plan_slot.cancel, callback_group=self._plan_group)
         self._validate_server = ActionServer(
             self, Validate, '~/validate', execute_callback=self.validate_callback,
-            goal_callback=lambda goal: GoalResponse.ACCEPT,
+            goal_callback=self.validate_goal_callback,
             handle_accepted_callback=self._validate_slot.accept,
             cancel_callback=self._validate_slot.cancel, callback_group=self._validate_group)
 
         self._state_sub = self.create_subscription(
-            StateEstimate, '~/state', self.state_callback, _STATE_QOS,
+            StateEstimate, '~/state', self.state_callback, STATE_QOS,
             callback_group=self._background_group)
         self._diagnostics_timer = self.create_timer(
             self.get_parameter('diagnostics_period').value, self.diagnostics_timer_callback,
             callback_group=self._background_group)
         self.context.on_shutdown(self._on_context_shutdown)
 
-    # -- state estimate ----------------------------------------------------------------
-
-    def state_callback(self, msg):
-        """
-        Take x0 (and P0, when the covariance is not empty) from a state estimate.
-
-        The new solver keeps the Gramians (same plant).  The estimate outlives
-        parameter updates that leave ``initial_state.*`` alone.
-        """
-        try:
-            with self._lock:
-                solver = self._solver
-                n = solver.model.state_dim
-                if len(msg.mean) != n:
-                    raise ModelError('mean', f'expected {n} numbers, got {len(msg.mean)}')
-                if len(msg.covariance) not in (0, n * n):
-                    raise ModelError('covariance', f'expected 0 or {n * n} numbers ({n}x{n} '
-                                                   f'row-major), got {len(msg.covariance)}')
-                estimate = {'x0': np.asarray(msg.mean, dtype=float)}
-                if len(msg.covariance):
-                    estimate['P0'] = np.asarray(msg.covariance, dtype=float)
-                try:
-                    model = solver.model.replace(**estimate)
-                except ModelError as error:
-                    field = {'initial_state.x0': 'mean',
-                             'initial_state.P0': 'covariance'}.get(error.field, error.field)
-                    raise ModelError(field, error.reason) from None
-                self._solver = solver.with_model(model)
-                self._state_estimate = {'x0': model.x0}
-                if 'P0' in estimate:
-                    self._state_estimate['P0'] = model.P0
-                self._state_generation += 1
-        except ModelError as error:
-            self.get_logger().warning(f'~/state: ignored: {error}', throttle_duration_sec=1.0)
-            self._stats.note(error=f'state: {error}')
-
-    # -- shutdown and lifetime ---------------------------------------------------------
-
-    def stop_plans(self, timeout=5.0):
-        """Stop every running goal and wait (up to ``timeout`` s) for their callbacks to end."""
-        self._on_context_shutdown()
-        with self._busy:
-            return self._busy.wait_for(lambda: self._busy_count == 0, timeout)
-
-    def _on_context_shutdown(self):
-        self._plan_slot.stop_all('shutdown')
-        self._validate_slot.stop_all('shutdown')
-
     def destroy_node(self):
-        """
-        Destroy the action servers, the helper node of the queries, then this node.
-
-        ``Node.destroy_node`` leaves waitables such as action servers alone; left
-        to the garbage collector they could be finalized after the context.
-        """
-        for name in ('_execute_server', '_validate_server'):
-            server = getattr(self, name, None)
-            if server is not None:
-                server.destroy()
-                setattr(self, name, None)
-        query_node = getattr(self, 'query_node', None)
-        if query_node is not None:
-            query_node.destroy_node()
-            self.query_node = None
+        """Destroy the action servers, then the node."""
+        self.destroy_interfaces()
         return super().destroy_node()
-
-    @property
-    def solver(self):
-        """Solver currently serving (immutable; replaced as a whole on updates)."""
-        return self._solver
 
 
 def main(args=None):

@@ -25,7 +25,14 @@ SCALAR_QUERIES = {
 class QueryCallbacks:
     """The service side of :class:`~qeelgs_ros.node.qeelgs_node.QeelgsNode` (a mixin)."""
 
+    def inactive_reason(self):
+        """Why the node does not answer now (None: it does; the lifecycle node overrides it)."""
+        return None
+
     def _answer(self, service, response_type, compute):
+        inactive = self.inactive_reason()
+        if inactive is not None:
+            return conversions.failure(response_type, inactive)
         solver = self._solver
         try:
             response = compute(solver)

@@ -14,13 +14,13 @@ import numpy as np
 import pytest
 from qeelgs_interfaces.action import ExecutePlan, Validate
 from qeelgs_interfaces.msg import ControlTrajectory
-from qeelgs_interfaces.srv import ComputeMinEnergy
+from qeelgs_interfaces.srv import ComputeMinEnergy, PlanTrajectory
 from qeelgs_ros.engine import Solver
 from qeelgs_ros.params import load_model
 from qeelgs_ros.validation.checks import validate_quick
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
-from support.ros_harness import Collector, DRONE, NodeProcess, RosClient
+from support.ros_harness import Collector, DRONE, NodeProcess, RosClient, TIMEOUT, wait_future
 
 pytestmark = pytest.mark.ros
 
@@ -129,17 +129,30 @@ def test_a_new_goal_preempts_the_running_plan(client):
     assert status == GoalStatus.STATUS_SUCCEEDED and result.steps_published == 3
 
 
+def send_goal_response(client, action_type, name, goal):
+    """Send a goal and return its goal handle, accepted or not."""
+    action = client.action(action_type, name)
+    assert action.wait_for_server(timeout_sec=TIMEOUT)
+    return wait_future(action.send_goal_async(goal))
+
+
 @pytest.mark.parametrize('goal, words', [
     ({'p1': 1.5}, 'strictly between 0 and 1'),
     ({'p1': 0.9, 'w': [1.0]}, 'w: expected 2 numbers, got 1'),
     ({'p1': 0.9, 'sample_time': 1e-7}, 'max_plan_steps'),
     ({'p1': 0.9, 'mode': 'bang-bang'}, 'mode'),
-], ids=['p1', 'w', 'too-many-steps', 'mode'])
-def test_bad_goal_is_aborted_with_the_reason(client, goal, words):
-    handle = client.send_goal(ExecutePlan, 'execute_plan', ExecutePlan.Goal(**goal))
-    status, result = result_of(client, handle)
-    assert status == GoalStatus.STATUS_ABORTED
-    assert not result.success and words in result.message and result.steps_published == 0
+    ({'p1': 0.9, 'sample_time': 0.3}, 'sample_time: horizon 1.0 is not'),
+    ({'p1': 0.9, 'horizon': 1.05}, 'horizon'),
+    ({}, 'give the target probability'),
+], ids=['p1', 'w', 'too-many-steps', 'mode', 'sample-time', 'horizon', 'no-target'])
+def test_bad_goal_is_rejected_with_the_reason(node, client, goal, words):
+    handle = send_goal_response(client, ExecutePlan, 'execute_plan', ExecutePlan.Goal(**goal))
+    assert not handle.accepted
+    assert 'execute_plan: goal rejected: ' in node.stderr()
+    assert words in node.stderr()
+    # The engine refuses the same request in PlanTrajectory with the same words.
+    response = client.call(PlanTrajectory, 'plan_trajectory', PlanTrajectory.Request(**goal))
+    assert not response.success and words in response.message
 
 
 def test_execute_publish_trajectory_can_be_switched_off(client):
@@ -188,12 +201,12 @@ def test_validate_cancel(client):
 @pytest.mark.parametrize('goal, words', [
     ({}, 'give the target probability'),
     ({'p1': 0.9, 'paths': 10 ** 11}, 'paths'),
-], ids=['no-target', 'too-many-paths'])
-def test_bad_validate_goal_is_aborted(client, goal, words):
-    handle = client.send_goal(Validate, 'validate', Validate.Goal(**goal))
-    status, result = result_of(client, handle)
-    assert status == GoalStatus.STATUS_ABORTED
-    assert not result.success and words in result.message
+    ({'p1': 1.2}, 'strictly between 0 and 1'),
+], ids=['no-target', 'too-many-paths', 'p1'])
+def test_bad_validate_goal_is_rejected(node, client, goal, words):
+    handle = send_goal_response(client, Validate, 'validate', Validate.Goal(**goal))
+    assert not handle.accepted
+    assert 'validate: goal rejected: ' in node.stderr() and words in node.stderr()
 
 
 def test_node_state_after_the_goals(node, client):
@@ -201,22 +214,35 @@ def test_node_state_after_the_goals(node, client):
     assert 'Traceback' not in node.stderr()
 
 
-@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
-def test_signal_mid_plan_shuts_down_cleanly(ros, tmp_path, sig):
+@pytest.mark.parametrize('signals', [(signal.SIGINT,), (signal.SIGTERM,),
+                                     (signal.SIGINT, signal.SIGINT),
+                                     (signal.SIGINT, signal.SIGTERM)],
+                         ids=['SIGINT', 'SIGTERM', 'SIGINT-SIGINT', 'SIGINT-SIGTERM'])
+def test_signal_mid_plan_shuts_down_cleanly_and_ends_the_goal(ros, tmp_path, signals):
     params = tmp_path / 'any_name.yaml'
     params.write_text(open(DRONE).read().replace('qeelgs:', '/**:', 1))
-    namespace = f'/signal_{sig.name.lower()}'
+    label = '_'.join(sig.name.lower() for sig in signals)
+    namespace = f'/signal_{label}'
     process = NodeProcess(str(params), ros_args=['-r', f'__ns:={namespace}'])
     try:
-        with RosClient(f'test_{sig.name.lower()}_client', target=f'{namespace}/qeelgs') as other:
+        with RosClient(f'test_{label}_client', target=f'{namespace}/qeelgs') as other:
+            assert other.wait_ready(), process.stderr()
             feedback = Feedback()
-            other.send_goal(ExecutePlan, 'execute_plan', ExecutePlan.Goal(p1=0.9, horizon=10.0),
-                            feedback=feedback)
+            handle = other.send_goal(ExecutePlan, 'execute_plan',
+                                     ExecutePlan.Goal(p1=0.9, horizon=10.0), feedback=feedback)
+            result = handle.get_result_async()  # pending before the signal
             assert feedback.collector.wait_count(2)
-            code = process.stop(sig)
+            for sig in signals:
+                process.process.send_signal(sig)
+            code = process.wait()
+            response = wait_future(result)
         stderr = process.stderr()
         assert code == 0, stderr
-        assert 'terminate called' not in stderr
-        assert 'Traceback' not in stderr
+        assert response.status == GoalStatus.STATUS_ABORTED
+        assert not response.result.success
+        assert 'node shutting down' in response.result.message
+        assert response.result.steps_published < 100
+        for word in ('terminate called', 'Traceback', 'KeyboardInterrupt'):
+            assert word not in stderr
     finally:
         process.cleanup()

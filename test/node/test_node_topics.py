@@ -123,9 +123,9 @@ def test_diagnostics_report_the_model(client):
     diagnostics = client.collect(DiagnosticArray, '/diagnostics', 10)
 
     def ours(messages):
-        return any(s.name == 'qeelgs: model' for m in messages for s in m.status)
+        return any(s.name == '/qeelgs: model' for m in messages for s in m.status)
     assert diagnostics.wait_for(ours)
-    status = next(s for m in diagnostics.snapshot() for s in m.status if s.name == 'qeelgs: model')
+    status = next(s for m in diagnostics.snapshot() for s in m.status if s.name == '/qeelgs: model')
     values = {kv.key: kv.value for kv in status.values}
     assert status.level == DiagnosticStatus.OK, status.message
     assert values['state_dim'] == '2' and values['input_dim'] == '1'
