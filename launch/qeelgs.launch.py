@@ -30,13 +30,13 @@ from qeelgs_ros.node.launch_params import node_parameter_file
 ARGUMENTS = {
     'params_file': (os.path.join(get_package_share_directory('qeelgs_ros'), 'config',
                                  'drone_altitude.yaml'),
-                    'YAML file with the parameters of the node (section qeelgs, /** or /ns/qeelgs)'),
+                    'YAML file of the node parameters (section qeelgs, /** or /ns/qeelgs)'),
     'namespace': ('', 'Namespace of the node (e.g. /robot1)'),
     'node_name': ('qeelgs', 'Name of the node'),
     'use_sim_time': ('false', 'Use the /clock topic (simulated time)'),
     'log_level': ('info', 'Logging level of the node (debug, info, warn, error)'),
-    'command_topic': ('~/control_command', 'Topic of the streamed commands (remap of '
-                                            '~/control_command)'),
+    'command_topic': ('~/control_command',
+                      'Topic of the streamed commands (remap of ~/control_command)'),
     'lifecycle': ('false', 'Start qeelgs_lifecycle_node (managed) instead of qeelgs_node'),
     'autostart': ('true', 'With lifecycle:=true: configure, then activate, at start'),
 }
@@ -49,14 +49,15 @@ def _true(value):
 def _node_actions(context):
     value = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
     lifecycle = _true(value['lifecycle'])
-    options = dict(
-        package='qeelgs_ros',
-        executable='qeelgs_lifecycle_node' if lifecycle else 'qeelgs_node',
-        name=value['node_name'], namespace=value['namespace'], output='screen',
-        parameters=[node_parameter_file(value['params_file'], value['node_name']),
-                    {'use_sim_time': _true(value['use_sim_time'])}],
-        remappings=[('~/control_command', value['command_topic'])],
-        ros_arguments=['--log-level', value['log_level']])
+    options = {
+        'package': 'qeelgs_ros',
+        'executable': 'qeelgs_lifecycle_node' if lifecycle else 'qeelgs_node',
+        'name': value['node_name'], 'namespace': value['namespace'], 'output': 'screen',
+        'parameters': [node_parameter_file(value['params_file'], value['node_name']),
+                       {'use_sim_time': _true(value['use_sim_time'])}],
+        'remappings': [('~/control_command', value['command_topic'])],
+        'ros_arguments': ['--log-level', value['log_level']],
+    }
     if not lifecycle:
         return [Node(**options)]
     node = LifecycleNode(**options)

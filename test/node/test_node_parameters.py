@@ -17,9 +17,10 @@ from qeelgs_interfaces.srv import ComputeMinEnergy, ComputeSnr, PlanTrajectory
 from qeelgs_ros.engine import Solver
 from qeelgs_ros.params import (load_model, load_parameter_file, model_from_parameters,
                                MODEL_PARAMETER_NAMES)
-from rcl_interfaces.msg import ParameterType
+from rcl_interfaces.msg import Parameter as ParameterMsg, ParameterType, ParameterValue
+from rcl_interfaces.srv import SetParameters
 from rclpy.parameter import Parameter
-from support.ros_harness import DRONE, node_command, ros_env, serve
+from support.ros_harness import DRONE, node_command, ros_env, serve, wait_future
 
 pytestmark = pytest.mark.ros
 
@@ -294,3 +295,57 @@ def test_node_survived_every_update(node, client):
     assert 'Traceback' not in stderr
     assert 'parameters applied' in stderr
     assert os.path.exists(DRONE)
+
+
+@pytest.mark.parametrize('array_type', [
+    ParameterType.PARAMETER_BOOL_ARRAY, ParameterType.PARAMETER_BYTE_ARRAY,
+    ParameterType.PARAMETER_INTEGER_ARRAY, ParameterType.PARAMETER_DOUBLE_ARRAY,
+    ParameterType.PARAMETER_STRING_ARRAY], ids=['bool', 'byte', 'integer', 'double', 'string'])
+def test_empty_array_of_any_type_means_not_given(client, drone_params, array_type):
+    """``ros2 param set /qeelgs system.R "[]"`` sends an empty BOOL_ARRAY."""
+    model = load_model(DRONE)
+    result = client.set_parameters_atomically({'system.R': [4.0],
+                                               'initial_state.P0': [0.01, 0.0, 0.0, 0.01]})
+    assert result.successful, result.reason
+    assert_serves(client, Solver(model.replace(R=[4.0], P0=[0.01, 0.0, 0.0, 0.01])))
+    try:
+        empty = [ParameterMsg(name=name, value=ParameterValue(type=array_type))
+                 for name in ('system.R', 'initial_state.P0')]
+        response = client.call(SetParameters, 'set_parameters',
+                               SetParameters.Request(parameters=empty))
+        assert all(r.successful for r in response.results), response.results
+        stored = client.get_parameters(['system.R', 'initial_state.P0'])
+        assert stored == {'system.R': (ParameterType.PARAMETER_DOUBLE_ARRAY, []),
+                          'initial_state.P0': (ParameterType.PARAMETER_DOUBLE_ARRAY, [])}
+        assert_serves(client, Solver(model))
+    finally:
+        restore(client, drone_params)
+
+
+def test_a_dump_of_the_parameters_loads_back(client, drone_params, tmp_path):
+    """``ros2 param dump`` then ``ros2 param load``: the same calls, through rclpy's client."""
+    from rclpy.parameter import parameter_dict_from_yaml_file, parameter_value_to_python
+    from rclpy.parameter_client import AsyncParameterClient
+    import yaml
+    parameters = AsyncParameterClient(client.node, '/qeelgs')
+    assert parameters.wait_for_services(timeout_sec=60.0)
+    names = sorted(wait_future(parameters.list_parameters()).result.names)
+    values = wait_future(parameters.get_parameters(names)).values
+    tree = {}
+    for name, value in zip(names, values):
+        *parents, leaf = name.split('.')
+        branch = tree
+        for key in parents:
+            branch = branch.setdefault(key, {})
+        branch[leaf] = parameter_value_to_python(value)
+    dump = tmp_path / 'dump.yaml'
+    dump.write_text(yaml.dump({'/qeelgs': {'ros__parameters': tree}}, default_flow_style=False))
+    assert 'P0: []' in dump.read_text() and 'R: []' in dump.read_text()
+    results = wait_future(parameters.load_parameter_file(str(dump))).results
+    loaded = list(parameter_dict_from_yaml_file(str(dump)))
+    failed = {name: result.reason for name, result in zip(loaded, results)
+              if not result.successful}
+    # Only the read-only parameters refuse to be set (rclpy's words).
+    assert set(failed) == {'diagnostics_period', 'start_type_description_service'}, failed
+    assert all('read-only' in reason for reason in failed.values())
+    assert_serves(client, Solver(load_model(DRONE)))

@@ -12,9 +12,10 @@ import pytest
 from qeelgs_interfaces.msg import ControlTrajectory, StateEstimate
 from qeelgs_interfaces.srv import ComputeMinEnergy, PlanTrajectory
 from qeelgs_ros.engine import Solver
+from qeelgs_ros.node.state_estimate import STATE_QOS
 from qeelgs_ros.params import load_model
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from support.ros_harness import DRONE
+from support.ros_harness import DRONE, TIMEOUT
 
 pytestmark = pytest.mark.ros
 
@@ -27,6 +28,16 @@ def energy(client, **kwargs):
                            ComputeMinEnergy.Request(**kwargs))
     assert response.success, response.message
     return response
+
+
+def wait_until(predicate, timeout=TIMEOUT):
+    """Poll ``predicate`` every 20 ms until it holds; return whether it did."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.02)
+    return True
 
 
 def publish_until(client, publisher, msg, predicate, attempts=100):
@@ -100,6 +111,66 @@ def test_state_estimate_changes_the_baseline(client):
     assert energy(client, p1=0.9).p0 == Solver(model).min_energy(p1=0.9).p0
 
 
+def test_state_estimate_p0_is_never_history_dependent(client):
+    """An empty covariance means the configured P0, whatever estimate came before."""
+    model = load_model(DRONE)
+    configured_P0 = [0.02, 0.0, 0.0, 0.01]
+    result = client.set_parameters_atomically({'initial_state.P0': configured_P0})
+    assert result.successful, result.reason
+    publisher = client.node.create_publisher(StateEstimate, '/qeelgs/state', STATE_QOS)
+    try:
+        x0 = [0.3, 0.1]
+        first = Solver(model.replace(x0=x0, P0=[0.09, 0.0, 0.0, 0.09])).min_energy(p1=0.9)
+        msg = StateEstimate(mean=x0, covariance=[0.09, 0.0, 0.0, 0.09])
+        assert publish_until(client, publisher, msg,
+                             lambda: energy(client, p1=0.9).p0 == first.p0)
+        x1 = [0.2, 0.0]
+        second = Solver(model.replace(x0=x1, P0=configured_P0)).min_energy(p1=0.9)
+        assert second.p0 != Solver(model.replace(x0=x1, P0=[0.09, 0.0, 0.0, 0.09])).min_energy(
+            p1=0.9).p0
+        assert publish_until(client, publisher, StateEstimate(mean=x1),
+                             lambda: energy(client, p1=0.9).p0 == second.p0)
+        # An unrelated parameter update changes nothing.
+        result = client.set_parameters_atomically({'frame_id': 'map'})
+        assert result.successful, result.reason
+        result = client.set_parameters_atomically({'max_plan_steps': 999_999})
+        assert result.successful, result.reason
+        assert energy(client, p1=0.9).p0 == second.p0
+        # A model update that keeps initial_state.* keeps the estimate on the new model.
+        result = client.set_parameters_atomically({'event.threshold': 0.05})
+        assert result.successful, result.reason
+        kept = Solver(model.replace(x0=x1, P0=configured_P0, threshold=0.05)).min_energy(p1=0.9)
+        assert energy(client, p1=0.9).p0 == kept.p0
+    finally:
+        result = client.set_parameters_atomically({
+            'event.threshold': 0.0, 'initial_state.P0': [], 'initial_state.x0': [0.0, 0.0],
+            'frame_id': '', 'max_plan_steps': 1_000_000})
+        assert result.successful, result.reason
+        client.node.destroy_publisher(publisher)
+    assert energy(client, p1=0.9).p0 == Solver(model).min_energy(p1=0.9).p0
+
+
+def test_state_topic_loses_nothing_once_matched(node, client):
+    """Reliable, keep last 10: each of a burst of estimates reaches the node (none ignored)."""
+    publisher = client.node.create_publisher(StateEstimate, '/qeelgs/state', STATE_QOS)
+    try:
+        deadline = time.monotonic() + 60.0
+        while publisher.get_subscription_count() < 1 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        before = node.stderr().count('~/state: ignored')
+        last = Solver(load_model(DRONE).replace(x0=[0.0, 0.1 * 7])).min_energy(p1=0.9)
+        for k in range(8):
+            publisher.publish(StateEstimate(mean=[0.0, 0.1 * k]))
+        # A bad one last: its warning proves the whole burst was taken in order.
+        publisher.publish(StateEstimate(mean=[0.0]))
+        assert wait_until(lambda: node.stderr().count('~/state: ignored') > before)
+        assert energy(client, p1=0.9).p0 == last.p0
+    finally:
+        client.node.destroy_publisher(publisher)
+        result = client.set_parameters_atomically({'initial_state.x0': [0.0, 0.0]})
+        assert result.successful, result.reason
+
+
 @pytest.mark.parametrize('mean, covariance, words', [
     ([1.0, 2.0, 3.0], [], 'mean: expected 2 numbers, got 3'),
     ([float('nan'), 0.0], [], 'mean: entry 0 is'),
@@ -125,7 +196,8 @@ def test_diagnostics_report_the_model(client):
     def ours(messages):
         return any(s.name == '/qeelgs: model' for m in messages for s in m.status)
     assert diagnostics.wait_for(ours)
-    status = next(s for m in diagnostics.snapshot() for s in m.status if s.name == '/qeelgs: model')
+    status = next(s for m in diagnostics.snapshot() for s in m.status
+                  if s.name == '/qeelgs: model')
     values = {kv.key: kv.value for kv in status.values}
     assert status.level == DiagnosticStatus.OK, status.message
     assert values['state_dim'] == '2' and values['input_dim'] == '1'
@@ -133,6 +205,7 @@ def test_diagnostics_report_the_model(client):
     assert float(values['r2']) == pytest.approx(0.25, rel=1e-12)
     assert float(values['horizon']) == 1.0 and float(values['sample_time']) == 0.1
     assert int(values['requests_served']) > 0
+    assert values['lifecycle_state'] == 'active'
     for key in ('last_error', 'plans_executed', 'x0_source'):
         assert key in values
     assert status.hardware_id == '/qeelgs'
