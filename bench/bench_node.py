@@ -11,10 +11,12 @@ Three measurements, in one run:
 
 * **Latency.**  ``~/compute_min_energy`` of the real node (drone model, its
   Gramians cached) against a bare rclpy service of the same type whose
-  callback only sets ``success``, served the same way as the node serves its
-  scalar queries (its own process; the service on a node of its own, in a
-  reentrant callback group, spun by a SingleThreadedExecutor in a background
-  thread, :class:`qeelgs_ros.node.Spinner`).  One client node spins a
+  callback only sets ``success``, served by a SingleThreadedExecutor in a
+  background thread (its own process, the service on a node of its own,
+  :class:`qeelgs_ros.node.spinning.Spinner`).  The node serves its scalar
+  queries on itself: their callback group is served by a GroupExecutor (a
+  SingleThreadedExecutor that waits on that group only) in a thread of its
+  own, while the node's MultiThreadedExecutor serves everything else.  One client node spins a
   SingleThreadedExecutor in a background thread and calls ``Client.call``
   (``call_async`` + an event) back to back.
   The two servers are measured interleaved call by call (alternating which
@@ -428,9 +430,11 @@ def run(quick=False):
         'throughput': throughput,
         'throughput_clients_are': 'processes',
         'jitter': jitter,
-        'executor': ('servers: the queries on a node of their own spun by a '
-                     'SingleThreadedExecutor (the qeelgs node and the bare service alike); '
-                     'client: SingleThreadedExecutor in a background thread'),
+        'executor': ('servers: the qeelgs node serves its scalar queries on itself, their '
+                     'callback group waited on by a GroupExecutor (a SingleThreadedExecutor) in '
+                     'a thread of its own; the bare service on a node of its own spun by a '
+                     'SingleThreadedExecutor; client: SingleThreadedExecutor in a background '
+                     'thread'),
         'openblas_coretype': env_record['env'].get('OPENBLAS_CORETYPE'),
         'exit_codes': codes,
         'ros_domain_id': domain,
