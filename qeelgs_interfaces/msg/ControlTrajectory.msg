@@ -1,6 +1,6 @@
 # A piecewise-constant input sequence and the quantities it was planned for.
 
-std_msgs/Header header  # stamp = planning time; frame_id unused
+std_msgs/Header header  # stamp = planning time; frame_id = the frame_id parameter
 string mode             # "zoh" or "discrete"
 float64 sample_time     # hold time dt of each row [s]
 uint32 steps            # number of rows (steps = horizon / sample_time)
