@@ -27,6 +27,7 @@ def check_plan_goal(solver, kwargs, max_plan_steps):
     Parameters
     ----------
     solver : Solver
+        The solver serving the goal.
     kwargs : dict
         :func:`conversions.plan_kwargs` of the goal.
     max_plan_steps : int

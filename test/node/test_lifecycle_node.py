@@ -50,11 +50,10 @@ class LifecycleProcess(NodeProcess):
 def node(ros):
     process = LifecycleProcess(DRONE)
     yield process
-    code = process.stop()
-    stderr = process.stderr()
+    code, stderr = process.stop(), process.stderr()
     process.cleanup()
-    assert code == 0, stderr
-    assert not [word for word in LOG_ALARMS if word in stderr], stderr
+    # A clean end: exit code 0 and none of the alarm words in the log.
+    assert (code, [word for word in LOG_ALARMS if word in stderr]) == (0, []), stderr
 
 
 @pytest.fixture(scope='module')
