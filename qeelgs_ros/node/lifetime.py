@@ -3,6 +3,7 @@
 import threading
 
 from .diagnostics import Stats
+from .state_estimate import recent_states
 
 __all__ = ['LifetimeCallbacks']
 
@@ -19,6 +20,7 @@ class LifetimeCallbacks:
         self._solver = None
         self._state_estimate = None
         self._state_generation = 0
+        self._recent_states = recent_states()
         self._snr_cache = (None, None)
         self._configure_error = None
         self._busy = threading.Condition()

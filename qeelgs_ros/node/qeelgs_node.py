@@ -15,7 +15,8 @@ Interfaces (``~`` is the node's name, ``/qeelgs`` by default)::
     publishes  ~/control_trajectory (reliable, transient local, depth 1)
                ~/control_command (std_msgs/Float64MultiArray, one per ZOH step)
                /diagnostics (diagnostic_msgs/DiagnosticArray)
-    subscribes ~/state (qeelgs_interfaces/StateEstimate; reliable, keep last 10)
+    subscribes ~/state (qeelgs_interfaces/StateEstimate; reliable, keep last 10, and a
+               best-effort twin for best-effort publishers)
 
 This class wires the interfaces; the callbacks live in one module per job
 (:mod:`.parameters`, :mod:`.queries`, :mod:`.goal_checks`, :mod:`.execute`,
@@ -44,7 +45,7 @@ from .lifetime import LifetimeCallbacks
 from .parameters import INITIAL_STATE_PARAMETERS, ParameterCallbacks
 from .queries import QueryCallbacks, SCALAR_QUERIES
 from .spinning import Spinner, ThreadCallbackGroup
-from .state_estimate import STATE_QOS, StateCallbacks
+from .state_estimate import STATE_BEST_EFFORT_QOS, STATE_QOS, StateCallbacks
 from .validate_action import ValidateCallbacks
 from ..engine import ModelError
 
@@ -142,9 +143,10 @@ class QeelgsNode(ParameterCallbacks, QueryCallbacks, GoalCheckCallbacks, Execute
             handle_accepted_callback=self._validate_slot.accept,
             cancel_callback=self._validate_slot.cancel, callback_group=self._validate_group)
 
-        self._state_sub = self.create_subscription(
-            StateEstimate, '~/state', self.state_callback, STATE_QOS,
+        self._state_subs = [self.create_subscription(
+            StateEstimate, '~/state', self.state_info_callback, qos,
             callback_group=self._background_group)
+            for qos in (STATE_QOS, STATE_BEST_EFFORT_QOS)]
         self._diagnostics_timer = self.create_timer(
             self.get_parameter('diagnostics_period').value, self.diagnostics_timer_callback,
             callback_group=self._background_group)

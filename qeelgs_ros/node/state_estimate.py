@@ -6,23 +6,54 @@ currently serving, so the answer to an estimate does not depend on the ones
 before it: an empty covariance means the configured ``initial_state.P0``.
 """
 
+from collections import deque
+
 import numpy as np
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from ..engine import ModelError
 
-__all__ = ['STATE_QOS', 'StateCallbacks']
+__all__ = ['RECENT_STATES', 'STATE_BEST_EFFORT_QOS', 'STATE_QOS', 'StateCallbacks',
+           'recent_states']
 
 #: Reliable, keep last 10: once matched, nothing a reliable publisher sends is lost
 #: unless more than 10 estimates arrive between two callbacks (then the newest count).
 STATE_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
                        reliability=ReliabilityPolicy.RELIABLE)
+#: A second subscription takes best-effort publishers (sensor-style estimators), which a
+#: reliable subscription does not match; a reliable publisher is matched by both and the
+#: second copy of its message is skipped.
+STATE_BEST_EFFORT_QOS = QoSProfile(depth=10, history=HistoryPolicy.KEEP_LAST,
+                                   reliability=ReliabilityPolicy.BEST_EFFORT)
+
+#: Messages remembered (by publisher time stamp and sequence number) to skip the second
+#: copy of a reliable publisher's message.
+RECENT_STATES = 32
 
 _FIELDS = {'initial_state.x0': 'mean', 'initial_state.P0': 'covariance'}
 
 
+def recent_states():
+    """Return an empty memory of the last :data:`RECENT_STATES` message keys."""
+    return deque(maxlen=RECENT_STATES)
+
+
 class StateCallbacks:
     """The ``~/state`` side of the qeelgs nodes (a mixin)."""
+
+    def state_info_callback(self, msg, info):
+        """
+        Subscription callback of ``~/state``: apply each published message once.
+
+        A reliable publisher is matched by both subscriptions; the copy whose
+        ``(source_timestamp, publication_sequence_number)`` was among the last
+        :data:`RECENT_STATES` messages is skipped.
+        """
+        key = (info['source_timestamp'], info['publication_sequence_number'])
+        if key in self._recent_states:
+            return
+        self._recent_states.append(key)
+        self.state_callback(msg)
 
     def state_callback(self, msg):
         """

@@ -171,6 +171,20 @@ def test_state_topic_loses_nothing_once_matched(node, client):
         assert result.successful, result.reason
 
 
+def test_best_effort_publishers_are_taken_too(client):
+    model = load_model(DRONE)
+    qos = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+    publisher = client.node.create_publisher(StateEstimate, '/qeelgs/state', qos)
+    try:
+        expected = Solver(model.replace(x0=[0.4, 0.0])).min_energy(p1=0.9)
+        assert publish_until(client, publisher, StateEstimate(mean=[0.4, 0.0]),
+                             lambda: energy(client, p1=0.9).p0 == expected.p0)
+    finally:
+        client.node.destroy_publisher(publisher)
+        result = client.set_parameters_atomically({'initial_state.x0': [0.0, 0.0]})
+        assert result.successful, result.reason
+
+
 @pytest.mark.parametrize('mean, covariance, words', [
     ([1.0, 2.0, 3.0], [], 'mean: expected 2 numbers, got 3'),
     ([float('nan'), 0.0], [], 'mean: entry 0 is'),
