@@ -35,6 +35,7 @@ from .control import adjoint_sequence
 from .equality import min_energy, Probability, quantile_gap
 from .feedback_dp import FeedbackPolicy, StatisticChain
 from .feedback_grid import Grid
+from .feedback_memo import array_key, Memo
 from .model import ModelError
 from .results import Record
 
@@ -54,6 +55,8 @@ CONSTANT_RTOL = 1e-9
 #: ``b(t)`` below this fraction of its largest value counts as zero (kappa infinite).
 GAIN_RTOL = 1e-13
 _TERMS = 24
+#: What depends on the plant alone (kappa range, chains of the statistic).
+_PLANT_MEMO = Memo()
 
 
 def _g(x):
@@ -192,7 +195,14 @@ def kappa_range(A, Sigma, gram_weight, w, horizon, points=KAPPA_POINTS):
 
     Scanned on a uniform grid (one exponential, then the adjoint recursion);
     each extremum is refined by a bounded scalar search between its neighbours.
+    It depends on the plant alone and is memoized (:mod:`.feedback_memo`).
     """
+    arrays = [np.asarray(array, dtype=float) for array in (A, Sigma, gram_weight, w)]
+    return _PLANT_MEMO.get(array_key('kappa', *arrays, float(horizon), int(points)),
+                           lambda: _kappa_range(*arrays, horizon, points))
+
+
+def _kappa_range(A, Sigma, gram_weight, w, horizon, points):
     import scipy.optimize
     times = np.linspace(0.0, horizon, points)
     step = scipy.linalg.expm(A * (horizon / (points - 1)))
@@ -395,15 +405,29 @@ def sampled_optimum(sampled, effort, w, frame, mode, lam_guess=None, grid_step=D
                          f'{fine.size} grid nodes exceeds {feedback_dp.MAX_TABLE} entries; '
                          'use a longer sample time')
     coarse = Grid(start=fine.start, step=2.0 * fine.step, size=(fine.size + 1) // 2)
+    rough_grid = Grid(start=fine.start, step=4.0 * fine.step, size=(fine.size + 3) // 4)
     log_ratio = _log_ratio(target, base)
     if lam_guess is None:
         lam_guess = log_ratio / max(float(chain.gain.sum()), np.finfo(float).tiny)
-    exact = feedback_dp.solve(chain, fine, frame.start, frame.spread, target.q, target.p,
-                              lam_guess, keep_policy=keep_policy)
-    # The dual V - lambda q1 is stationary in lambda: the coarse grid needs no root of its own.
-    tables = feedback_dp.backward(chain, coarse, exact.lam)
-    rough = float(feedback_dp.at_start(coarse, tables.value, frame.start, frame.spread)[0]) - (
-        exact.lam * target.q)
+    # Coarse to fine: the root on the grid of spacing 2h (which the error estimate
+    # needs anyway) starts Newton steps on the fine grid; the dual V - lambda q1 is
+    # stationary in lambda, so the coarse value at the fine root is interpolated.
+    try:
+        coarse_root = feedback_dp.search(chain, coarse, frame.start, frame.spread, target.q,
+                                         target.p, lam_guess, rough=rough_grid)
+    except ArithmeticError:
+        coarse_root = None
+    if coarse_root is None:
+        exact = feedback_dp.solve(chain, fine, frame.start, frame.spread, target.q, target.p,
+                                  lam_guess, keep_policy=keep_policy)
+        tables = feedback_dp.backward(chain, coarse, exact.lam)
+        rough = float(feedback_dp.at_start(coarse, tables.value, frame.start,
+                                           frame.spread)[0]) - exact.lam * target.q
+    else:
+        exact = feedback_dp.solve(chain, fine, frame.start, frame.spread, target.q, target.p,
+                                  math.exp(coarse_root.log_lam), keep_policy=keep_policy,
+                                  slope=coarse_root.slope)
+        rough = coarse_root.dual(math.log(exact.lam))
     policy = None
     if keep_policy:
         tables = exact.tables

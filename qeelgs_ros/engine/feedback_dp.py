@@ -28,19 +28,26 @@ import math
 from typing import Optional
 
 import numpy as np
+import scipy.interpolate
 import scipy.optimize
 from scipy.special import ndtr
 
-from .feedback_grid import cubic, Grid, hat_kernel, smooth, step_kernel
+from .feedback_grid import cubic, cubic_rows, Grid, hat_kernel, smooth, Smoother, step_kernel
+from .feedback_memo import array_key, Memo
+from .feedback_root import family_root, residual_function
 
 #: Relative accuracy of the probability the root finder achieves.
 PROBABILITY_RTOL = 1e-10
 #: First step of the secant method in ``log lambda``.
 SECANT_STEP = 0.02
+#: Secant steps after the Newton step from a coarser grid's root.
+NEWTON_STEPS = 6
 #: Largest ``steps * grid size`` of a policy table (two float tables of that size are kept).
 MAX_TABLE = 40_000_000
 #: Largest number of ``grid x window`` entries formed at once in the minimization.
 _BLOCK = 1 << 21
+#: Transition kernels of the chains (they depend on the plant, dt and the grid alone).
+_KERNELS = Memo(16)
 
 
 @dataclass(frozen=True)
@@ -77,7 +84,8 @@ class Tables:
     alpha: Optional[np.ndarray]
 
 
-def _last_step(grid, variance, lam):
+def _last_step(grid, variance, lams):
+    """Fields (value, cost, miss, hit) after the last step, shape (4, rows, size)."""
     points = grid.points
     if variance > 0.0:
         sd = math.sqrt(variance)
@@ -85,33 +93,54 @@ def _last_step(grid, variance, lam):
     else:
         miss = (points < 0.0).astype(float)
         hit = 1.0 - miss
-    return np.stack([lam * miss, np.zeros(grid.size), miss, hit])
+    rows = lams.size
+    return np.stack([lams[:, np.newaxis] * miss, np.zeros((rows, grid.size)),
+                     np.broadcast_to(miss, (rows, grid.size)),
+                     np.broadcast_to(hit, (rows, grid.size))])
+
+
+def smoothers(chain, grid):
+    """
+    Return the Gaussian transition of every step on a grid, its spectrum computed once.
+
+    Entry ``k - 1`` smooths the functions of step k into the expectation of step
+    ``k - 1`` (variance ``chain.variance[k - 1]``).  It depends on the chain and
+    the grid's spacing and size alone, and is memoized.
+    """
+    key = array_key('smoothers', chain.variance, float(grid.step), int(grid.size))
+    return _KERNELS.get(key, lambda: tuple(
+        Smoother(step_kernel(variance, grid.step), grid.size)
+        for variance in chain.variance[:-1]))
 
 
 def _minimize(grid, expected, gain):
     """
     Return ``(value, alpha)`` of ``min_z (z - z_i)^2 / (2 b) + W(z)`` at every node.
 
-    The discrete minimum over nodes is global (W need not be convex); a parabola
-    through the minimum and its neighbours refines it, written so that b -> 0
-    stays exact (``alpha -> -W'``).
+    ``expected`` holds one W per row (shape (rows, size)).  The discrete minimum
+    over nodes is global (W need not be convex); a parabola through the minimum
+    and its neighbours refines it, written so that b -> 0 stays exact
+    (``alpha -> -W'``).
     """
     step = grid.step
-    span = float(expected.max() - expected.min())
+    rows, size = expected.shape
+    span = float((expected.max(axis=1) - expected.min(axis=1)).max())
     radius = int(math.ceil(math.sqrt(2.0 * gain * span) / step)) + 1
-    padded = np.concatenate([np.full(radius + 1, expected[0]), expected,
-                             np.full(radius + 1, expected[-1])])
+    padded = np.concatenate([np.repeat(expected[:, :1], radius + 1, axis=1), expected,
+                             np.repeat(expected[:, -1:], radius + 1, axis=1)], axis=1)
     offsets = np.arange(-radius, radius + 1)
     quadratic = (offsets * step) ** 2 / (2.0 * gain)
-    best = np.empty(grid.size, dtype=int)
-    rows = max(1, _BLOCK // offsets.size)
-    window = np.lib.stride_tricks.sliding_window_view(padded[1:-1], offsets.size)
-    for start in range(0, grid.size, rows):
-        stop = min(grid.size, start + rows)
-        best[start:stop] = np.argmin(window[start:stop] + quadratic, axis=1)
+    best = np.empty((rows, size), dtype=int)
+    block = max(1, _BLOCK // (offsets.size * rows))
+    window = np.lib.stride_tricks.sliding_window_view(padded[:, 1:-1], offsets.size, axis=1)
+    for first in range(0, size, block):
+        last = min(size, first + block)
+        best[:, first:last] = np.argmin(window[:, first:last] + quadratic, axis=2)
     jump = best - radius
-    centre = np.arange(grid.size) + jump + radius + 1
-    below, middle, above = padded[centre - 1], padded[centre], padded[centre + 1]
+    centre = np.arange(size) + best + 1
+    below = np.take_along_axis(padded, centre - 1, axis=1)
+    middle = np.take_along_axis(padded, centre, axis=1)
+    above = np.take_along_axis(padded, centre + 1, axis=1)
     curvature = below - 2.0 * middle + above
     slope = below - above
     distance = jump * step
@@ -127,7 +156,7 @@ def _minimize(grid, expected, gain):
 
 def backward(chain, grid, lam, keep_policy=False):
     """
-    Solve the Bellman recursion for one multiplier and evaluate its policy.
+    Solve the Bellman recursion for one multiplier (or a family) and evaluate its policy.
 
     Parameters
     ----------
@@ -135,44 +164,56 @@ def backward(chain, grid, lam, keep_policy=False):
         The normalized chain.
     grid : Grid
         The y-grid (normalized).
-    lam : float
-        Multiplier of the miss indicator (>= 0).
+    lam : float or ndarray, shape (L,)
+        Multiplier(s) of the miss indicator (>= 0); a family is solved in one sweep.
     keep_policy : bool
-        Keep ``alpha_k`` and the probability tables of every step.
+        Keep ``alpha_k`` and the probability tables of every step (one multiplier only).
 
     Returns
     -------
     Tables
         ``value, cost, miss, hit`` at step 0, shape (size,) (shape (N, size) for
-        the probabilities when ``keep_policy``), and ``alpha`` of shape (N, size).
+        the probabilities when ``keep_policy``; shape (L, size) for a family),
+        and ``alpha`` of shape (N, size).
 
     """
+    family = np.ndim(lam) > 0
+    lams = np.atleast_1d(np.asarray(lam, dtype=float))
+    if keep_policy and (family or lams.size != 1):
+        raise ValueError('keep_policy needs a single multiplier')
+    rows = lams.size
     steps = chain.steps
     points = grid.points
+    transitions = smoothers(chain, grid)
     alpha_table = np.zeros((steps, grid.size)) if keep_policy else None
     miss_table = np.zeros((steps, grid.size)) if keep_policy else None
     hit_table = np.zeros((steps, grid.size)) if keep_policy else None
-    expected = _last_step(grid, chain.variance[-1], lam)
+    expected = _last_step(grid, chain.variance[-1], lams)
     for k in range(steps - 1, -1, -1):
         gain = chain.gain[k]
         if gain > 0.0:
             value, alpha = _minimize(grid, expected[0], gain)
-            cost, miss, hit = cubic(grid, expected[1:], points + gain * alpha)
-            tables = np.stack([value, 0.5 * gain * alpha * alpha + cost,
-                               np.clip(miss, 0.0, 1.0), np.clip(hit, 0.0, 1.0)])
+            moved = cubic_rows(grid, expected[1:], points + gain * alpha)
+            tables = np.stack([value, 0.5 * gain * alpha * alpha + moved[0],
+                               np.clip(moved[1], 0.0, 1.0), np.clip(moved[2], 0.0, 1.0)])
         else:
-            alpha = np.zeros(grid.size)
+            alpha = np.zeros((rows, grid.size))
             tables = expected
         if keep_policy:
-            alpha_table[k] = alpha
-            miss_table[k] = tables[2]
-            hit_table[k] = tables[3]
+            alpha_table[k] = alpha[0]
+            miss_table[k] = tables[2, 0]
+            hit_table[k] = tables[3, 0]
         if k > 0:
-            expected = smooth(tables, step_kernel(chain.variance[k - 1], grid.step))
+            expected = transitions[k - 1](tables.reshape(4 * rows, grid.size)).reshape(
+                4, rows, grid.size)
     if keep_policy:
-        return Tables(value=tables[0], cost=tables[1], miss=miss_table, hit=hit_table,
+        return Tables(value=tables[0, 0], cost=tables[1, 0], miss=miss_table, hit=hit_table,
                       alpha=alpha_table)
-    return Tables(value=tables[0], cost=tables[1], miss=tables[2], hit=tables[3], alpha=None)
+    if family:
+        return Tables(value=tables[0], cost=tables[1], miss=tables[2], hit=tables[3],
+                      alpha=None)
+    return Tables(value=tables[0, 0], cost=tables[1, 0], miss=tables[2, 0], hit=tables[3, 0],
+                  alpha=None)
 
 
 def evaluate(chain, grid, rate, cost):
@@ -197,13 +238,14 @@ def evaluate(chain, grid, rate, cost):
 
     """
     points = grid.points
-    expected = _last_step(grid, chain.variance[-1], 0.0)[1:]
+    transitions = smoothers(chain, grid)
+    expected = _last_step(grid, chain.variance[-1], np.zeros(1))[1:, 0]
     for k in range(chain.steps - 1, -1, -1):
         moved = cubic(grid, expected, points + rate(k))
         tables = np.stack([cost(k) + moved[0], np.clip(moved[1], 0.0, 1.0),
                            np.clip(moved[2], 0.0, 1.0)])
         if k > 0:
-            expected = smooth(tables, step_kernel(chain.variance[k - 1], grid.step))
+            expected = transitions[k - 1](tables)
     return tables
 
 
@@ -240,22 +282,54 @@ class DpSolution:
     grid: Grid
 
 
-def solve(chain, grid, start, spread, target_miss, target_hit, lam_guess, keep_policy=False):
+def _sweep(chain, grid, log_lams, start, spread, residual, target_miss):
+    lams = np.exp(log_lams)
+    tables = backward(chain, grid, lams)
+    rows = np.concatenate([tables.value, tables.miss, tables.hit])
+    value, miss, hit = at_start(grid, rows, start, spread).reshape(3, lams.size)
+    return residual(miss, hit), value - lams * target_miss
+
+
+def search(chain, grid, start, spread, target_miss, target_hit, lam_guess, rough=None):
+    """
+    Find the multiplier on one grid by family sweeps (no policy kept).
+
+    See :func:`.feedback_root.family_root`; the wide first sweep runs on the
+    grid ``rough`` (coarser, same interval) when it is given.
+
+    Returns
+    -------
+    feedback_root.Search
+
+    """
+    residual = residual_function(target_miss, target_hit)
+
+    def wide(log_lams):
+        return _sweep(chain, rough or grid, log_lams, start, spread, residual, target_miss)
+
+    def narrow(log_lams):
+        return _sweep(chain, grid, log_lams, start, spread, residual, target_miss)
+    return family_root(wide, narrow, math.log(max(lam_guess, 1e-12)))
+
+
+def solve(chain, grid, start, spread, target_miss, target_hit, lam_guess, keep_policy=False,
+          slope=None):
     """
     Find lambda so that the optimal policy's probability is the target, on one grid.
 
     The root is taken on the logarithm of the smaller of the target's miss and
     hit probabilities (tail targets keep their relative accuracy) as a function
-    of ``log lambda``, by the secant method from ``lam_guess`` (a bracketing
-    search when that fails).
+    of ``log lambda``: Newton steps from ``lam_guess`` with the derivative
+    ``slope`` (from :func:`search` on a coarser grid) and then the secant, or,
+    without a slope or when that fails, the secant method from ``lam_guess`` (a
+    bracketing search when that fails too).
 
     Returns
     -------
     DpSolution
 
     """
-    use_miss = target_miss <= target_hit
-    goal = math.log(target_miss if use_miss else target_hit)
+    residual_of = residual_function(target_miss, target_hit)
     last = {}
 
     def residual(log_lam):
@@ -266,12 +340,29 @@ def solve(chain, grid, start, spread, target_miss, target_hit, lam_guess, keep_p
         energy, miss, hit = at_start(grid, np.stack(rows), start, spread)
         last.update(lam=lam, tables=tables, energy=float(energy), miss=float(miss),
                     hit=float(hit))
-        probability = miss if use_miss else hit
-        if not probability > 0.0:
-            return -math.inf if use_miss else math.inf
-        return (math.log(probability) - goal) * (1.0 if use_miss else -1.0)
+        return float(residual_of(miss, hit))
 
-    x0 = math.log(max(lam_guess, 1e-12))
+    def solution():
+        return DpSolution(lam=last['lam'], energy=last['energy'], miss=last['miss'],
+                          hit=last['hit'], tables=last['tables'], grid=grid)
+
+    x1 = math.log(max(lam_guess, 1e-12))
+    if slope is not None and math.isfinite(slope) and slope < 0.0:
+        r1 = residual(x1)
+        if abs(r1) <= PROBABILITY_RTOL:
+            return solution()
+        x0, r0 = x1, r1
+        x1 = x0 - r0 / slope
+        r1 = residual(x1)
+        for _ in range(NEWTON_STEPS):
+            if abs(r1) <= PROBABILITY_RTOL:
+                return solution()
+            if not (math.isfinite(r0) and math.isfinite(r1)) or r1 == r0:
+                break
+            x0, x1 = x1, x1 - r1 * (x1 - x0) / (r1 - r0)
+            r0, r1 = r1, residual(x1)
+        x1 = math.log(max(lam_guess, 1e-12))
+    x0 = x1
     x1 = x0 + SECANT_STEP
     r0, r1 = residual(x0), residual(x1)
     converged = False
@@ -291,8 +382,7 @@ def solve(chain, grid, start, spread, target_miss, target_hit, lam_guess, keep_p
             high += 2.0
         x1 = scipy.optimize.brentq(residual, low, high, xtol=1e-14, maxiter=200)
         residual(x1)
-    return DpSolution(lam=last['lam'], energy=last['energy'], miss=last['miss'],
-                      hit=last['hit'], tables=last['tables'], grid=grid)
+    return solution()
 
 
 @dataclass(frozen=True, eq=False)

@@ -133,6 +133,42 @@ def step_kernel(variance, step):
     return hat_kernel(variance, step)
 
 
+class Smoother:
+    """
+    :func:`smooth` with one kernel applied many times: its spectrum is computed once.
+
+    Parameters
+    ----------
+    kernel : ndarray, shape (2 J + 1,)
+        From :func:`step_kernel`, :func:`hat_kernel` or :func:`gaussian_kernel`.
+    size : int
+        Length of the grid functions it smooths.
+
+    """
+
+    def __init__(self, kernel, size):
+        self.kernel = kernel
+        self.size = size
+        self.half = kernel.size // 2
+        self.spectrum = None
+        if kernel.size >= 32:
+            self.length = scipy.fft.next_fast_len(size + 2 * self.half + kernel.size, real=True)
+            self.spectrum = np.fft.rfft(kernel, n=self.length)
+
+    def __call__(self, values):
+        """Return ``E f(z_i + xi)`` for each row f of ``values``, shape (rows, size)."""
+        values = np.atleast_2d(values)
+        if self.kernel.size == 1:
+            return values.copy()
+        padded = _edge_pad(values, self.half, self.half)
+        if self.spectrum is None:
+            return np.stack([np.convolve(row, self.kernel, mode='valid') for row in padded])
+        offset = self.kernel.size - 1
+        smoothed = np.fft.irfft(np.fft.rfft(padded, n=self.length, axis=1) * self.spectrum,
+                                n=self.length, axis=1)
+        return smoothed[:, offset:offset + self.size]
+
+
 def cubic(grid, values, z):
     """
     Four-point (Lagrange) cubic interpolant of grid functions at points ``z``.
@@ -156,10 +192,46 @@ def cubic(grid, values, z):
     position = np.clip((z - grid.start) / grid.step, -1.0, grid.size)
     index = np.floor(position).astype(int)
     t = position - index
-    base = index + 2
-    weights = (-t * (t - 1.0) * (t - 2.0) / 6.0, (t + 1.0) * (t - 1.0) * (t - 2.0) / 2.0,
-               -(t + 1.0) * t * (t - 2.0) / 2.0, (t + 1.0) * t * (t - 1.0) / 6.0)
-    return sum(weight * padded[:, base + shift] for shift, weight in zip((-1, 0, 1, 2), weights))
+    tp, tm, tmm = t + 1.0, t - 1.0, t - 2.0
+    weights = np.stack([-t * tm * tmm / 6.0, tp * tm * tmm / 2.0,
+                        -tp * t * tmm / 2.0, tp * t * tm / 6.0])
+    columns = index + np.arange(1, 5)[:, np.newaxis]
+    return np.einsum('rks,ks->rs', padded[:, columns], weights)
+
+
+def cubic_rows(grid, values, z):
+    """
+    :func:`cubic` with its own points for each row of a family.
+
+    Parameters
+    ----------
+    grid : Grid
+        The grid of ``values``.
+    values : ndarray, shape (fields, rows, size)
+        Grid functions; row l of every field is interpolated at ``z[l]``.
+    z : ndarray, shape (rows, size)
+        Where to interpolate, one row per row of the family.
+
+    Returns
+    -------
+    ndarray, shape (fields, rows, size)
+
+    """
+    fields, rows, size = values.shape
+    padded = np.concatenate([np.repeat(values[..., :1], 2, axis=-1), values,
+                             np.repeat(values[..., -1:], 3, axis=-1)], axis=-1)
+    width = size + 5
+    position = np.clip((z - grid.start) / grid.step, -1.0, grid.size)
+    index = np.floor(position).astype(int)
+    t = position - index
+    tp, tm, tmm = t + 1.0, t - 1.0, t - 2.0
+    weights = np.stack([-t * tm * tmm / 6.0, tp * tm * tmm / 2.0,
+                        -tp * t * tmm / 2.0, tp * t * tm / 6.0], axis=1)
+    columns = (index[:, np.newaxis, :] + np.arange(1, 5)[:, np.newaxis]
+               + width * np.arange(rows)[:, np.newaxis, np.newaxis])
+    gathered = padded.reshape(fields, rows * width)[:, columns]
+    return (gathered[:, :, 0] * weights[:, 0] + gathered[:, :, 1] * weights[:, 1]
+            + gathered[:, :, 2] * weights[:, 2] + gathered[:, :, 3] * weights[:, 3])
 
 
 def _edge_pad(values, left, right):

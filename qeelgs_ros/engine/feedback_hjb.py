@@ -28,6 +28,8 @@ import scipy.optimize
 from scipy.special import erfcx, ndtr
 
 from .feedback_grid import Grid, spectral_smooth
+from .feedback_memo import array_key, Memo
+from .feedback_root import family_root, residual_function
 from .gramians import gramians
 
 #: Time-grid exponent: ``tau_k = T (k / N)^GRADING`` (time to go).
@@ -39,6 +41,7 @@ HJB_STEP = 0.01
 MIN_HJB_STEP = 0.004
 #: The first slice is at least this many grid steps wide (in standard deviations).
 RESOLUTION = 2.0
+_PROFILES = Memo()
 
 
 @dataclass(frozen=True)
@@ -74,8 +77,15 @@ def profile(A, Sigma, gram_weight, w, horizon, steps=LEVELS[-1], grading=GRADING
 
     Each slice's integrals ``c^T G c`` use the Gramians of the slice alone and the
     costate ``c = e^{A^T tau} w`` at its end nearer T, so that no difference of
-    large numbers is formed.
+    large numbers is formed.  It depends on the plant alone and is memoized.
     """
+    arrays = [np.asarray(array, dtype=float) for array in (A, Sigma, gram_weight, w)]
+    return _PROFILES.get(array_key('profile', *arrays, float(horizon), int(steps),
+                                   float(grading)),
+                         lambda: _profile(*arrays, horizon, steps, grading))
+
+
+def _profile(A, Sigma, gram_weight, w, horizon, steps, grading):
     times = horizon * (np.arange(steps + 1) / steps) ** grading
     costate = np.asarray(w, dtype=float)
     noise = np.empty(steps)
@@ -87,8 +97,9 @@ def profile(A, Sigma, gram_weight, w, horizon, steps=LEVELS[-1], grading=GRADING
         gain[k] = costate @ gain_gram @ costate
         costate = transition.T @ costate
     total = float(noise.sum())
-    return Profile(noise=noise / total, gain=np.maximum(gain, 0.0) / total,
-                   terminal_variance=total)
+    noise, gain = noise / total, np.maximum(gain, 0.0) / total
+    noise.flags.writeable = gain.flags.writeable = False
+    return Profile(noise=noise, gain=gain, terminal_variance=total)
 
 
 def _first_slices(noise, step):
@@ -222,6 +233,32 @@ def _residual(evaluate, target_miss, target_hit):
     return residual
 
 
+def coarse_root(prof, grid, start, spread, target_miss, target_hit, lam_guess):
+    """
+    Return the multiplier of the level ``prof`` on ``grid`` (relative accuracy about 1e-9).
+
+    Two family sweeps (:func:`.feedback_root.family_root`): the wide one on the
+    grid of twice the spacing, the narrow one on ``grid``.  When no family
+    brackets the root, the bracketing search of :func:`root`.
+    """
+    residual = residual_function(target_miss, target_hit)
+    rough = Grid(start=grid.start, step=2.0 * grid.step, size=(grid.size + 1) // 2)
+
+    def sweep(on):
+        def run(log_lams):
+            lams = np.exp(log_lams)
+            value, miss, hit = cole_hopf(prof, on, lams, start, spread)
+            return residual(miss, hit), value - lams * target_miss
+        return run
+
+    try:
+        return family_root(sweep(rough), sweep(grid), math.log(max(lam_guess, 1e-12))).lam
+    except ArithmeticError:
+        def single(lam):
+            return cole_hopf(prof, grid, [lam], start, spread)
+        return root(_residual(single, target_miss, target_hit), lam_guess)
+
+
 def continuous_optimum(prof, start, spread, target_miss, target_hit, lam_guess):
     """
     Return the continuous closed-loop minimum energy with its error estimate.
@@ -244,11 +281,7 @@ def continuous_optimum(prof, start, spread, target_miss, target_hit, lam_guess):
     """
     profiles = [prof.coarsened(LEVELS[-1] // level) for level in LEVELS]
     grid = hjb_grid(prof, start, spread)
-
-    def coarse(lam):
-        return cole_hopf(profiles[0], grid, [lam], start, spread)
-
-    lam = root(_residual(coarse, target_miss, target_hit), lam_guess)
+    lam = coarse_root(profiles[0], grid, start, spread, target_miss, target_hit, lam_guess)
     energies = []
     for level in profiles:
         value, _, _ = cole_hopf(level, grid, [lam], start, spread)

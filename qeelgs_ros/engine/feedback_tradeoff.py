@@ -23,6 +23,7 @@ from scipy.special import ndtr, ndtri
 from . import feedback_hjb
 from .equality import Probability
 from .feedback import _frame, _reachable, kappa_range
+from .feedback_memo import array_key, Memo
 from .model import ModelError, numbers
 from .results import Record
 
@@ -31,24 +32,43 @@ __all__ = ['kl_array', 'TradeoffResult', 'tradeoff']
 #: Multipliers of the parametric family per direction, and of the scan that places it.
 FAMILY = 24
 SCAN = 25
+#: Nodes of the dense grid in ``log q`` on which a memoized curve is tabulated.
+CURVE_POINTS = 8193
+_SETUPS = Memo()
+_CURVES = Memo()
 _SQRT2 = math.sqrt(2.0)
 
 
 def _g(x):
-    small = np.abs(x) < 0.1
-    series = np.zeros_like(x)
-    for k in range(2, 24):
-        series += (-1.0) ** k * np.where(small, x, 0.0) ** k / (k * (k - 1))
+    """
+    Vectorized ``(1 + x) log(1 + x) - x`` (>= 0) without cancellation.
+
+    Where ``|x| < 0.1`` it is ``x^2 / (2 + x) + 2 (1 + x) u^3 S(u^2)`` with
+    ``u = x / (2 + x)`` and ``S(v) = sum_j v^j / (2 j + 3)`` (``log1p x = 2 atanh u``),
+    whose terms fall by ``u^2 < 0.0028`` each: nine terms reach roundoff.
+    """
+    x = np.asarray(x, dtype=float)
     with np.errstate(divide='ignore', invalid='ignore'):
-        direct = np.where(x <= -1.0, 1.0, (1.0 + x) * np.log1p(np.maximum(x, -1.0)) - x)
-    return np.where(small, series, direct)
+        out = (1.0 + x) * np.log1p(np.maximum(x, -1.0)) - x
+    out[x <= -1.0] = 1.0
+    small = np.flatnonzero(np.abs(x) < 0.1)
+    if small.size:
+        t = x[small]
+        u = t / (2.0 + t)
+        v = u * u
+        series = 1.0 / 19.0
+        for j in range(7, -1, -1):
+            series = series * v + 1.0 / (2 * j + 3)
+        out[small] = t * t / (2.0 + t) + 2.0 * (1.0 + t) * u * v * series
+    return out
 
 
 def kl_array(p1, q1, p0, q0):
     """Vectorized :func:`binary_kl` for arrays ``p1, q1`` against scalars ``p0, q0``."""
     p1, q1 = np.asarray(p1, dtype=float), np.asarray(q1, dtype=float)
     delta = np.where(p1 < 0.5, p1 - p0, q0 - q1)
-    return p0 * _g(delta / p0) + q0 * _g(-delta / q0)
+    both = _g(np.concatenate([delta / p0, delta / -q0]))
+    return p0 * both[:delta.size] + q0 * both[delta.size:]
 
 
 @dataclass(frozen=True)
@@ -118,15 +138,52 @@ def _curve(prof, frame, grid, lams, level):
     return log_miss[keep], energy[keep]
 
 
-def _hjb_energies(prof, frame, target_miss):
+@dataclass(frozen=True)
+class _Curve:
+    """The feedback curve of one direction: Richardson energies on a dense grid of log miss."""
+
+    low: float
+    high: float
+    log_miss: np.ndarray
+    energy: np.ndarray
+
+    def covers(self, low, high):
+        return self.low <= low and high <= self.high
+
+    def __call__(self, log_miss):
+        return np.interp(log_miss, self.log_miss, self.energy)
+
+
+def _build_curve(prof, frame, low_miss, high_miss):
     grid = feedback_hjb.hjb_grid(prof, frame.start, frame.spread)
-    lams = _family(prof, frame, grid, float(target_miss.min()), float(target_miss.max()))
+    lams = _family(prof, frame, grid, low_miss, high_miss)
+    dense = np.linspace(math.log(low_miss), math.log(high_miss), CURVE_POINTS)
     levels = []
     for level in feedback_hjb.LEVELS:
         log_miss, energy = _curve(prof, frame, grid, lams, level)
-        spline = scipy.interpolate.CubicSpline(log_miss, energy)
-        levels.append(spline(np.log(target_miss)))
-    return levels[2] + (levels[2] - levels[1]) / 3.0
+        levels.append(scipy.interpolate.CubicSpline(log_miss, energy)(dense))
+    energy = levels[2] + (levels[2] - levels[1]) / 3.0
+    return _Curve(low=low_miss, high=high_miss, log_miss=dense, energy=energy)
+
+
+def _hjb_energies(setup, direction, frame, target_miss):
+    """
+    Feedback energies of many targets from the memoized curve of the baseline.
+
+    The curve of one plant, baseline and direction is built once for a range of
+    miss probabilities (one HJB sweep per level over a family of multipliers,
+    splines in ``log q`` on a dense grid, the Richardson combination) and rebuilt
+    over the union of ranges when a target lies outside.
+    """
+    low, high = float(target_miss.min()), float(target_miss.max())
+    key = setup.key + (direction,)
+    curve = _CURVES.peek(key)
+    if curve is None or not curve.covers(low, high):
+        if curve is not None:
+            low, high = min(low, curve.low), max(high, curve.high)
+        curve = _build_curve(setup.prof, frame, low, high)
+        _CURVES.put(key, curve)
+    return curve(np.log(target_miss))
 
 
 def _hjb_reach(prof, frame, budgets):
@@ -173,14 +230,8 @@ def tradeoff(model, effort, horizon_gramians, base, w=None, p1=None, q1=None, en
     if len(given) != 1:
         raise ModelError('p1', 'give exactly one of the arrays p1, q1 or energy')
     w = model.w if w is None else np.asarray(w, dtype=float)
-    if not _reachable(horizon_gramians, w):
-        raise ModelError('w', 'direction w is not reachable on the horizon')
-    kappas = kappa_range(model.A, model.Sigma, effort.gram_weight, w, horizon_gramians.horizon)
-    closed = kappas.constant and not (model.P0 is not None)
-    frame = _frame(model, horizon_gramians, Probability.from_z(1.0), base, w)
-    r2 = float(w @ horizon_gramians.W @ w) / (frame.scale ** 2 * (1.0 + frame.spread))
-    prof = None if closed else feedback_hjb.profile(model.A, model.Sigma, effort.gram_weight,
-                                                    w, horizon_gramians.horizon)
+    setup = _setup(model, effort, horizon_gramians, base, w)
+    kappas, closed, r2 = setup.kappas, setup.closed, setup.r2
     common = {'p0': base.p, 'q0': base.q, 'kappa_min': kappas.kappa_min,
               'kappa_max': kappas.kappa_max, 'method': 'closed_form' if closed else 'hjb'}
     if energy is not None:
@@ -192,7 +243,7 @@ def tradeoff(model, effort, horizon_gramians, base, w=None, p1=None, q1=None, en
             reach = _closed_reach(kappas.kappa_min, base, budgets)
         else:
             up = _frame(model, horizon_gramians, Probability.from_z(base.z + 1.0), base, w)
-            reach = _hjb_reach(prof, up, budgets)
+            reach = _hjb_reach(setup.prof, up, budgets)
         return TradeoffResult(energy=budgets, p1_open=ndtr(base.z + shift),
                               q1_open=ndtr(-base.z - shift), p1_feedback=1.0 - reach,
                               q1_feedback=reach, **common)
@@ -202,9 +253,12 @@ def tradeoff(model, effort, horizon_gramians, base, w=None, p1=None, q1=None, en
     else:
         targets_q = _array('q1', q1)
         targets_p = 1.0 - targets_q
-    if ((targets_p <= 0) | (targets_p >= 1) | (targets_q <= 0) | (targets_q >= 1)).any():
+    if not (targets_p.min() > 0 and targets_q.min() > 0 and targets_p.max() < 1
+            and targets_q.max() < 1):
         raise ModelError(given[0], 'every probability must lie strictly between 0 and 1')
-    z1 = np.where(targets_p < 0.5, ndtri(targets_p), -ndtri(targets_q))
+    lower = targets_p < 0.5
+    z1 = ndtri(np.where(lower, targets_p, targets_q))
+    z1 = np.where(lower, z1, -z1)
     e_open = 0.5 * (z1 - base.z) ** 2 / r2
     kl = kl_array(targets_p, targets_q, base.p, base.q)
     if closed:
@@ -212,15 +266,47 @@ def tradeoff(model, effort, horizon_gramians, base, w=None, p1=None, q1=None, en
     else:
         e_feedback = np.zeros_like(kl)
         up = targets_p > base.p
-        for mask, sample in ((up, Probability.from_z(base.z + 1.0)),
-                             (~up & (targets_p < base.p), Probability.from_z(base.z - 1.0))):
+        for direction, mask, sample in (
+                (1, up, Probability.from_z(base.z + 1.0)),
+                (-1, ~up & (targets_p < base.p), Probability.from_z(base.z - 1.0))):
             if not mask.any():
                 continue
             frame = _frame(model, horizon_gramians, sample, base, w)
             miss = targets_q[mask] if frame.sign > 0 else targets_p[mask]
-            e_feedback[mask] = _hjb_energies(prof, frame, miss)
+            e_feedback[mask] = _hjb_energies(setup, direction, frame, miss)
     return TradeoffResult(p1=targets_p, q1=targets_q, e_open=e_open, e_feedback=e_feedback,
                           kl=kl, **common)
+
+
+@dataclass(frozen=True)
+class _Setup:
+    """What a trade-off needs of the plant and the baseline, memoized."""
+
+    key: tuple
+    kappas: object
+    closed: bool
+    r2: float
+    prof: Optional[feedback_hjb.Profile]
+
+
+def _setup(model, effort, horizon_gramians, base, w):
+    P0 = None if model.P0 is None else np.asarray(model.P0, dtype=float)
+    key = array_key('tradeoff', model.A, model.Sigma, effort.gram_weight, w, model.x0, P0,
+                    horizon_gramians.W, horizon_gramians.V, horizon_gramians.transition,
+                    float(horizon_gramians.horizon), tuple(base))
+
+    def build():
+        if not _reachable(horizon_gramians, w):
+            raise ModelError('w', 'direction w is not reachable on the horizon')
+        horizon = horizon_gramians.horizon
+        kappas = kappa_range(model.A, model.Sigma, effort.gram_weight, w, horizon)
+        closed = kappas.constant and model.P0 is None
+        frame = _frame(model, horizon_gramians, Probability.from_z(1.0), base, w)
+        r2 = float(w @ horizon_gramians.W @ w) / (frame.scale ** 2 * (1.0 + frame.spread))
+        prof = None if closed else feedback_hjb.profile(model.A, model.Sigma,
+                                                        effort.gram_weight, w, horizon)
+        return _Setup(key=key, kappas=kappas, closed=closed, r2=r2, prof=prof)
+    return _SETUPS.get(key, build)
 
 
 def _closed_reach(kappa, base, budgets):
