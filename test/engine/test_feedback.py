@@ -18,7 +18,7 @@ from qeelgs_ros.engine import feedback_hjb
 from qeelgs_ros.engine import Model, ModelError, Solver
 from qeelgs_ros.engine.equality import Probability, resolve
 from qeelgs_ros.engine.feedback import binary_kl, closed_loop, kappa_profile, kappa_range
-from qeelgs_ros.engine.feedback_tradeoff import tradeoff
+from qeelgs_ros.engine.feedback_tradeoff import kl_array, tradeoff
 import scipy.integrate
 import scipy.interpolate
 import scipy.linalg
@@ -422,3 +422,43 @@ def test_unreachable_direction_is_an_answer():
     result = answer(model, p1=0.9, p0=0.5)[0].result
     assert not result.feasible and result.e_min_feedback == math.inf
     assert 'not reachable' in result.reason
+
+
+# -- the fast paths of the trade-off and the memo -----------------------------------------------
+
+
+def test_vectorized_divergence_matches_the_scalar_one():
+    p0 = 0.7
+    targets = np.concatenate([np.linspace(0.01, 0.99, 397), [p0 + 1e-9, p0 - 1e-12, 0.6999]])
+    base = _probability(p0)
+    vector = kl_array(targets, 1.0 - targets, base.p, base.q)
+    scalar = [binary_kl(_probability(p), base) for p in targets]
+    np.testing.assert_allclose(vector, scalar, rtol=1e-13, atol=0)
+
+
+def test_memoized_curve_is_extended_and_matches_single_queries():
+    model = drone()
+    solver = Solver(model).warm()
+    cache = solver.cache
+    base = _probability(0.7)
+    narrow = tradeoff(model, cache.effort, cache.horizon(1.0), base, p1=[0.8, 0.85])
+    # A wider request rebuilds the curve over the union; the narrow one reads it again.
+    wide = tradeoff(model, cache.effort, cache.horizon(1.0), base, p1=[0.72, 0.95, 0.999])
+    again = tradeoff(model, cache.effort, cache.horizon(1.0), base, p1=[0.8, 0.85])
+    for p1, e_fb in zip([0.8, 0.85, 0.72, 0.95, 0.999],
+                        list(again.e_feedback) + list(wide.e_feedback)):
+        single = answer(model, p1=p1, p0=0.7)[0].result
+        assert e_fb == pytest.approx(single.e_min_feedback, rel=1e-3)
+    np.testing.assert_allclose(again.e_feedback, narrow.e_feedback, rtol=1e-3)
+
+
+def test_memo_keys_follow_the_plant():
+    model = kappa_varying()
+    gain = Solver(model).cache.effort.gram_weight
+    first = kappa_range(model.A, model.Sigma, gain, model.w, 1.0)
+    # Sigma and M^+ scaled together leave kappa; Sigma alone scales it: a new entry each.
+    same = kappa_range(model.A, 2.0 * model.Sigma, 2.0 * gain, model.w, 1.0)
+    other = kappa_range(model.A, 2.0 * model.Sigma, gain, model.w, 1.0)
+    assert same.kappa_min == pytest.approx(first.kappa_min, rel=1e-12)
+    assert other.kappa_min == pytest.approx(2.0 * first.kappa_min, rel=1e-9)
+    assert other.kappa_max == pytest.approx(2.0 * first.kappa_max, rel=1e-9)

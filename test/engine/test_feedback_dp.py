@@ -7,12 +7,14 @@ policy) toward the continuous optimum, and stay below the open-loop ZOH energy.
 """
 
 import dataclasses
+import math
 import statistics
 import time
 
 import numpy as np
 import pytest
-from qeelgs_ros.engine import ModelError
+from qeelgs_ros.engine import feedback_dp, feedback_grid, feedback_root, ModelError
+from qeelgs_ros.engine.feedback_grid import Grid
 from test_feedback import answer, drone, kappa_constant, planar
 
 
@@ -123,3 +125,73 @@ def test_scaled_policy_is_a_different_policy():
     wrong = dataclasses.replace(closed.policy, alpha=0.8 * closed.policy.alpha)
     energy, p, _ = wrong.evaluate(closed.frame.start)
     assert p < closed.result.p1 - 0.01 and energy < closed.result.e_min_feedback_zoh
+
+
+# -- the fast paths: families, kernels, coarse-to-fine root -----------------------------------
+
+
+def _drone_chain(sample_time=0.1):
+    closed, _ = answer(drone(), p1=0.9, p0=0.7, sample_time=sample_time)
+    return closed
+
+
+def test_a_family_sweep_equals_single_sweeps():
+    closed = _drone_chain()
+    chain, grid = closed.policy.chain, closed.policy.grid
+    lams = closed.result.lam * np.array([0.5, 1.0, 3.0])
+    family = feedback_dp.backward(chain, grid, lams)
+    for row, lam in enumerate(lams):
+        single = feedback_dp.backward(chain, grid, float(lam))
+        for name in ('value', 'cost', 'miss', 'hit'):
+            np.testing.assert_allclose(getattr(family, name)[row], getattr(single, name),
+                                       rtol=1e-12, atol=1e-14)
+
+
+def test_reused_kernel_spectra_equal_the_direct_smoothing():
+    grid = Grid(start=-3.0, step=0.01, size=601)
+    values = np.stack([np.tanh(grid.points), np.exp(-grid.points ** 2)])
+    for variance in (1e-6, 4e-4, 0.01, 0.3):
+        kernel = feedback_grid.step_kernel(variance, grid.step)
+        np.testing.assert_allclose(feedback_grid.Smoother(kernel, grid.size)(values),
+                                   feedback_grid.smooth(values, kernel), rtol=0, atol=1e-13)
+
+
+def test_rowwise_cubic_equals_the_shared_one():
+    grid = Grid(start=-1.0, step=0.05, size=41)
+    rng = np.random.default_rng(5)
+    values = rng.standard_normal((3, 2, grid.size))
+    z = rng.uniform(-1.5, 1.5, (2, grid.size))
+    rows = feedback_grid.cubic_rows(grid, values, z)
+    for row in range(2):
+        np.testing.assert_allclose(rows[:, row], feedback_grid.cubic(grid, values[:, row],
+                                                                     z[row]), rtol=1e-13,
+                                   atol=1e-14)
+
+
+@pytest.mark.parametrize('case', [{'p1': 0.9}, {'q1': 1e-6}, {'p1': 0.3}])
+def test_coarse_to_fine_root_equals_the_secant_root(case):
+    closed = answer(drone(), p0=0.7, sample_time=0.1, **case)[0]
+    policy, frame = closed.policy, closed.frame
+    target = frame.target
+    # The secant method alone on the fine grid, from the continuous multiplier.
+    reference = feedback_dp.solve(policy.chain, policy.grid, frame.start, frame.spread,
+                                  target.q, target.p, closed.result.lam)
+    assert closed.result.e_min_feedback_zoh == pytest.approx(reference.energy, rel=1e-9)
+    energy, p, q = policy.evaluate(frame.start, frame.spread)
+    assert energy == pytest.approx(reference.energy, rel=1e-9)
+    assert min(p, q) == pytest.approx(min(target.p, target.q), rel=1e-9)
+
+
+def test_family_root_of_a_known_function():
+    # residual(x) = log(miss) - log(q1) with miss = q0 exp(-(x - 1)): root x = 1 + log(q0/q1).
+    q0, q1 = 0.3, 1e-4
+
+    def sweep(points):
+        miss = q0 * np.exp(-(points - 1.0))
+        return np.log(miss) - math.log(q1), -miss
+
+    found = feedback_root.family_root(sweep, sweep, 0.0)
+    assert found.log_lam == pytest.approx(1.0 + math.log(q0 / q1), abs=1e-10)
+    assert found.slope == pytest.approx(-1.0, rel=1e-8)
+    with pytest.raises(ArithmeticError):
+        feedback_root.family_root(lambda x: (np.ones_like(x), x), sweep, 0.0)
