@@ -7,13 +7,16 @@ Section: the closed-loop (feedback) optimum -- query, policy lookup, trade-off.
 * One policy lookup (state estimate -> command) per step, beside the bare
   ``c_k @ x`` it contains, timed interleaved in the same run.
 * The trade-off of 1,000 targets in one call (closed form on a constant-kappa
-  plant, HJB family on the drone) against one cached E_min query.
+  plant, the memoized HJB curve on the drone) against one cached E_min query,
+  and the first call on the drone, which builds the curve.
 
 Ratios are formed per repetition of interleaved measurements (median, min-max).
 """
 
+import time
+
 import numpy as np
-from qeelgs_ros.engine import Model, Solver
+from qeelgs_ros.engine import feedback_tradeoff, Model, Solver
 from qeelgs_ros.engine.equality import resolve
 from qeelgs_ros.engine.feedback import closed_loop
 from qeelgs_ros.engine.feedback_tradeoff import tradeoff
@@ -112,6 +115,12 @@ def _tradeoff(reps, budget):
                                     budget=budget, min_reps=2)
         out[name] = {'time_s': timing, 'points': TRADEOFF_POINTS,
                      'ratio_curve_single': common.ratio(timing['curve'], timing['single'])}
+        if name == 'hjb':
+            # The first call for a plant and baseline builds the memoized curve.
+            feedback_tradeoff.clear_memo()
+            start = time.perf_counter()
+            curve()
+            out[name]['first_call_s'] = time.perf_counter() - start
     return out
 
 
@@ -148,10 +157,11 @@ def run(quick=False, figures=None):
     lookup_ratio = common.fmt_ratio(lookup['ratio_lookup_dot'])
     closed_ratio = common.fmt_ratio(curves['closed_form']['ratio_curve_single'])
     hjb_ratio = common.fmt_ratio(curves['hjb']['ratio_curve_single'])
+    first_call = curves['hjb']['first_call_s']
     summary = (f'Feedback query n = {STATE_DIM}, N = {STEPS}: {query_time}; lookup per step '
                f'{lookup_time} ({lookup_ratio} x a bare c_k @ x); trade-off of '
                f'{TRADEOFF_POINTS} points / one E_min query: closed form {closed_ratio}, '
-               f'HJB {hjb_ratio}.')
+               f'HJB {hjb_ratio} (first call, building the curve: {first_call:.3g} s).')
     return {'title': TITLE, 'quick': quick, 'environment': common.environment(),
             'summary': summary, 'targets': targets, 'table': table, 'lookup': lookup,
             'tradeoff': curves}

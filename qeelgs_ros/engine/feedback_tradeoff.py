@@ -27,7 +27,7 @@ from .feedback_memo import array_key, Memo
 from .model import ModelError, numbers
 from .results import Record
 
-__all__ = ['kl_array', 'TradeoffResult', 'tradeoff']
+__all__ = ['clear_memo', 'kl_array', 'TradeoffResult', 'tradeoff']
 
 #: Multipliers of the parametric family per direction, and of the scan that places it.
 FAMILY = 24
@@ -96,6 +96,12 @@ class TradeoffResult(Record):
     q1_open: Optional[np.ndarray] = None
     p1_feedback: Optional[np.ndarray] = None
     q1_feedback: Optional[np.ndarray] = None
+
+
+def clear_memo():
+    """Forget the memoized set-ups and curves (the next call rebuilds them)."""
+    _SETUPS.clear()
+    _CURVES.clear()
 
 
 def _array(field, values):
