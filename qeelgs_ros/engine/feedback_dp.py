@@ -46,8 +46,11 @@ NEWTON_STEPS = 6
 MAX_TABLE = 40_000_000
 #: Largest number of ``grid x window`` entries formed at once in the minimization.
 _BLOCK = 1 << 21
-#: Transition kernels of the chains (they depend on the plant, dt and the grid alone).
-_KERNELS = Memo(16)
+#: Longest chain whose transition kernels are memoized (each step keeps a spectrum).
+MEMO_STEPS = 1000
+#: Transition kernels of the chains (they depend on the plant, dt and the grid alone);
+#: one query uses three grids.
+_KERNELS = Memo(6)
 
 
 @dataclass(frozen=True)
@@ -105,12 +108,16 @@ def smoothers(chain, grid):
 
     Entry ``k - 1`` smooths the functions of step k into the expectation of step
     ``k - 1`` (variance ``chain.variance[k - 1]``).  It depends on the chain and
-    the grid's spacing and size alone, and is memoized.
+    the grid's spacing and size alone, and is memoized for chains of up to
+    :data:`MEMO_STEPS` steps.
     """
+    def build():
+        return tuple(Smoother(step_kernel(variance, grid.step), grid.size)
+                     for variance in chain.variance[:-1])
+    if chain.steps > MEMO_STEPS:
+        return build()
     key = array_key('smoothers', chain.variance, float(grid.step), int(grid.size))
-    return _KERNELS.get(key, lambda: tuple(
-        Smoother(step_kernel(variance, grid.step), grid.size)
-        for variance in chain.variance[:-1]))
+    return _KERNELS.get(key, build)
 
 
 def _minimize(grid, expected, gain):
