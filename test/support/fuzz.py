@@ -576,9 +576,13 @@ def fuzz_once(ros_client, oracle, case, tally, timeout):
 # -- ExecutePlan goals ---------------------------------------------------------------------
 
 def send_goal(ros_client, goal, feedback, timeout):
-    """Send an ExecutePlan goal; return the accepted goal handle."""
+    """Send an ExecutePlan goal; return its goal handle, accepted or not."""
     from qeelgs_interfaces.action import ExecutePlan
-    return ros_client.send_goal(ExecutePlan, 'execute_plan', goal, feedback, timeout)
+    from support.ros_harness import wait_future
+    client = ros_client.action(ExecutePlan, 'execute_plan')
+    if not client.wait_for_server(timeout_sec=timeout):
+        raise TimeoutError(f'action execute_plan not available within {timeout} s')
+    return wait_future(client.send_goal_async(goal, feedback_callback=feedback), timeout)
 
 
 def goal_of(case):
@@ -610,6 +614,12 @@ def fuzz_goal(ros_client, oracle, case, timeout, short=0.5):
                            timeout)
     except TimeoutError as error:
         return Verdict('lost', f'goal: {error}')
+    if not handle.accepted:
+        # Refused at goal time (the node logs the field and the reason): right only for a
+        # request the engine refuses.
+        if expectation.error is None:
+            return Verdict('wrong', 'goal rejected, want it executed')
+        return Verdict('refusal', field=expectation.field, exact=False)
     result_future = handle.get_result_async()
     if expectation.crash is not None:
         wait_future(result_future, timeout)

@@ -431,7 +431,7 @@ class Diagnostics:
 
     def _on_message(self, msg):
         for status in msg.status:
-            if status.name == 'qeelgs: model':
+            if status.name == '/qeelgs: model':
                 values = {kv.key: kv.value for kv in status.values}
                 with self._lock:
                     self.values.append((time.monotonic(), int(values['requests_served'])))
