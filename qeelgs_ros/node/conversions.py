@@ -224,6 +224,49 @@ def command_msg(row):
     return msg
 
 
+def joint_trajectory_msg(rows, joints, field, sample_time, stamp=None, final_row=None):
+    """
+    Return ZOH rows as a ``trajectory_msgs/JointTrajectory`` for joint_trajectory_controller.
+
+    Parameters
+    ----------
+    rows : ndarray, shape (steps, m)
+        The commands; row k becomes the point at ``time_from_start = k dt``.
+    joints : sequence of str
+        ``joint_names`` (m names).
+    field : {'effort', 'velocities', 'accelerations', 'positions'}
+        The point field that carries the command.
+    sample_time : float
+        dt [s].
+    stamp : builtin_interfaces.msg.Time, optional
+        ``header.stamp``: the planned start; zero (the default) means "now" to the controller.
+    final_row : ndarray, shape (m,), optional
+        One more point at ``time_from_start = steps dt`` (the final command).
+
+    Returns
+    -------
+    trajectory_msgs.msg.JointTrajectory
+
+    """
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+    msg = JointTrajectory()
+    if stamp is not None:
+        msg.header.stamp = stamp
+    msg.joint_names = [str(name) for name in joints]
+    rows = np.asarray(rows, dtype=float).reshape(-1, len(msg.joint_names))
+    if final_row is not None:
+        rows = np.vstack([rows, np.asarray(final_row, dtype=float).reshape(1, -1)])
+    points = []
+    for k, row in enumerate(rows):
+        point = JointTrajectoryPoint()
+        setattr(point, field, _double_array(row))
+        nanoseconds = int(round(k * sample_time * 1e9))
+        point.time_from_start.sec, point.time_from_start.nanosec = divmod(nanoseconds, 10 ** 9)
+        points.append(point)
+    msg.points = points
+    return msg
+
+
 def trajectory_rows(msg):
     """Return the ``steps x input_dim`` input of a ControlTrajectory as a numpy array."""
     u = np.asarray(msg.u, dtype=float)

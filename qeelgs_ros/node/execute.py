@@ -1,22 +1,269 @@
-"""``~/execute_plan``: plan, publish the trajectory, then one command per step on time."""
+"""
+``~/execute_plan``: plan, publish the trajectory, then one command per step on time.
 
+The stream keeps three promises to a controller:
+
+* **one command per step, never late**: row k is due at ``start + k dt`` of
+  the node's clock; a row whose time has passed by more than
+  ``late_tolerance`` (0: half a step) is skipped and counted, never sent late,
+  and no step is ever sent twice;
+* **one final command at every end** (success, cancel, preemption, abort,
+  shutdown, deactivation: every path that stops a goal ends here), per
+  ``final_command``: zeros, the last command again (``hold``) or nothing;
+* **limits**: with ``max_command`` every command is clipped to
+  ``|u_i| <= max_command[i]``; the result reports the rows clipped and the
+  terminal mean shift the clipped commands give through the exact ZOH map.
+
+With ``joints`` set, every plan is also published as a JointTrajectory on
+``~/joint_trajectory``, and an early end publishes a one-point trajectory
+with the final command, stamped zero ("now").
+"""
+
+from dataclasses import dataclass
+import threading
+from typing import Optional, Tuple
+
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+import numpy as np
 from qeelgs_interfaces.action import ExecutePlan
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.duration import Duration
+from rclpy.exceptions import ParameterException
+from rclpy.parameter import Parameter
 
 from . import conversions
 from .goals import stop_outcome, STOP_OUTCOMES, terminate
+from .parameters import descriptor
 from .queries import INTERNAL_ERRORS
 from .spinning import GONE
 from ..engine import ModelError
+from ..params.table import EXECUTION_PARAMETERS, FINAL_COMMANDS, TRAJECTORY_FIELDS
 
-__all__ = ['ExecuteCallbacks', 'SIM_TIME_POLL']
+__all__ = ['ExecuteCallbacks', 'ExecutionSettings', 'SIM_TIME_POLL', 'clip_commands',
+           'execution_settings', 'terminal_shift']
 
 #: Polling period [s] of the command stream while simulated time is active.
 SIM_TIME_POLL = 0.002
+#: Execution parameters that take a list: declared with dynamic typing (an empty default
+#: would otherwise fix their type to a byte array).
+_LIST_PARAMETERS = ('max_command', 'joints')
+
+
+@dataclass(frozen=True)
+class ExecutionSettings:
+    """The execution parameters, checked (see :func:`execution_settings`)."""
+
+    final_command: str
+    late_tolerance: float
+    skipped_warn_fraction: float
+    max_command: Optional[np.ndarray]
+    joints: Tuple[str, ...]
+    trajectory_field: str
+
+    def tolerance(self, sample_time):
+        """Return the lateness [s] beyond which a command is skipped (0: half a step)."""
+        return self.late_tolerance if self.late_tolerance > 0.0 else 0.5 * sample_time
+
+
+def _choice(values, name, choices):
+    value = values[name]
+    if not isinstance(value, str) or value not in choices:
+        raise ModelError(name, f'must be one of {", ".join(choices)}, got {value!r}')
+    return value
+
+
+def _fraction(values, name, upper):
+    value = values[name]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+            0.0 <= value <= upper):
+        raise ModelError(name, f'must be a number in [0, {upper:g}], got {value!r}')
+    return float(value)
+
+
+def _joint_names(value):
+    if isinstance(value, str):
+        names = [name.strip() for name in value.split(',')]
+        return tuple(name for name in names if name) if value.strip() else ()
+    if isinstance(value, (list, tuple)) and all(isinstance(name, str) for name in value):
+        if any(not name.strip() for name in value):
+            raise ModelError('joints', 'joint names must not be empty')
+        return tuple(value)
+    raise ModelError('joints', f'expected joint names (a list or one comma-separated string), '
+                               f'got {value!r}')
+
+
+def execution_settings(values, input_dim):
+    """
+    Check the execution parameters against the model's input dimension.
+
+    Parameters
+    ----------
+    values : dict
+        ``{name: value}`` of every entry of ``EXECUTION_PARAMETERS``.
+    input_dim : int
+        m, the number of inputs (one joint and one limit per input).
+
+    Returns
+    -------
+    ExecutionSettings
+
+    Raises
+    ------
+    ModelError
+        Naming the parameter and the reason.
+
+    """
+    limits = values['max_command']
+    if limits is None or len(limits) == 0:
+        limits = None
+    else:
+        if any(isinstance(x, (bool, str)) for x in limits):
+            raise ModelError('max_command', f'expected numbers, got {list(limits)!r}')
+        limits = np.asarray(limits, dtype=float)
+        if len(limits) != input_dim:
+            raise ModelError('max_command', f'expected {input_dim} numbers (one per input), '
+                                            f'got {len(limits)}')
+        if not (np.isfinite(limits).all() and (limits > 0.0).all()):
+            raise ModelError('max_command', f'must be finite and > 0, got {limits.tolist()}')
+    joints = _joint_names(values['joints'])
+    if joints and len(joints) != input_dim:
+        raise ModelError('joints', f'expected {input_dim} names (one per input), '
+                                   f'got {len(joints)}')
+    if len(set(joints)) != len(joints):
+        raise ModelError('joints', f'names must be distinct, got {list(joints)}')
+    return ExecutionSettings(
+        final_command=_choice(values, 'final_command', FINAL_COMMANDS),
+        late_tolerance=_fraction(values, 'late_tolerance', 3600.0),
+        skipped_warn_fraction=_fraction(values, 'skipped_warn_fraction', 1.0),
+        max_command=limits, joints=joints,
+        trajectory_field=_choice(values, 'trajectory_field', TRAJECTORY_FIELDS))
+
+
+def clip_commands(u, limits):
+    """
+    Clip ZOH rows to ``|u_i| <= limits[i]``.
+
+    Parameters
+    ----------
+    u : ndarray, shape (steps, m)
+        The plan's rows.
+    limits : ndarray, shape (m,), or None
+        ``max_command`` (None: no limit).
+
+    Returns
+    -------
+    clipped : ndarray, shape (steps, m)
+        ``u`` itself when nothing changes.
+    rows : int
+        Number of rows changed.
+
+    """
+    if limits is None:
+        return u, 0
+    clipped = np.clip(u, -limits, limits)
+    changed = int(np.count_nonzero((clipped != u).any(axis=1)))
+    return (clipped, changed) if changed else (u, 0)
+
+
+def terminal_shift(A_d, B_d, u, w):
+    """
+    Return ``w^T x_N`` for ``x_{k+1} = A_d x_k + B_d u_k``, ``x_0 = 0`` (the ZOH mean shift).
+
+    Parameters
+    ----------
+    A_d : ndarray, shape (n, n)
+        Transition matrix of the exact ZOH chain of the plan's sample time.
+    B_d : ndarray, shape (n, m)
+        Input matrix of that chain.
+    u : ndarray, shape (steps, m)
+        The commands.
+    w : array_like, shape (n,)
+        Event normal.
+
+    Returns
+    -------
+    float
+
+    """
+    x = np.zeros(A_d.shape[0])
+    for row in np.asarray(u, dtype=float):
+        x = A_d @ x + B_d @ row
+    return float(np.asarray(w, dtype=float) @ x)
+
+
+class _StreamStats:
+    """Counters of the command stream for /diagnostics (thread-safe)."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self.skipped_total = 0
+        self.last_steps = 0
+        self.last_skipped = 0
+        self.last_clipped = 0
+
+    def record(self, steps, skipped, clipped):
+        with self._lock:
+            self.skipped_total += skipped
+            self.last_steps, self.last_skipped, self.last_clipped = steps, skipped, clipped
+
+    def snapshot(self):
+        with self._lock:
+            return self.skipped_total, self.last_steps, self.last_skipped, self.last_clipped
 
 
 class ExecuteCallbacks:
     """The ExecutePlan side of :class:`~qeelgs_ros.node.qeelgs_node.QeelgsNode` (a mixin)."""
+
+    # -- parameters --------------------------------------------------------------------
+
+    def declare_execution_parameters(self):
+        """
+        Declare the execution parameters and check them; register their on-set check.
+
+        Raises
+        ------
+        ModelError
+            When a value given at start-up is refused (the message names it).
+
+        """
+        for spec in EXECUTION_PARAMETERS:
+            described = descriptor(spec)
+            described.dynamic_typing = spec.name in _LIST_PARAMETERS
+            try:
+                self.declare_parameter(spec.name, spec.default, described)
+            except ParameterException as error:
+                raise ModelError(spec.name, f'expected a {spec.kind} ({error})') from None
+        self._stream_stats = _StreamStats()
+        self.execution_settings(self._solver.model.input_dim)
+        self.add_on_set_parameters_callback(self.execution_parameters_callback)
+
+    def _execution_values(self, overrides=()):
+        values = {spec.name: self.get_parameter(spec.name).value for spec in EXECUTION_PARAMETERS}
+        for parameter in overrides:
+            if parameter.name in values:
+                values[parameter.name] = (
+                    [] if parameter.type_ == Parameter.Type.NOT_SET else parameter.value)
+        return values
+
+    def execution_settings(self, input_dim):
+        """Return the current :class:`ExecutionSettings` for ``input_dim`` inputs."""
+        return execution_settings(self._execution_values(), input_dim)
+
+    def execution_parameters_callback(self, parameters):
+        """On-set callback: refuse execution parameters that do not fit the model."""
+        names = {spec.name for spec in EXECUTION_PARAMETERS}
+        if not any(parameter.name in names for parameter in parameters):
+            return SetParametersResult(successful=True)
+        staged = getattr(self, '_staged', None)
+        solver = staged.solver if staged is not None else self._solver
+        try:
+            execution_settings(self._execution_values(parameters), solver.model.input_dim)
+        except ModelError as error:
+            self._stats.note(error=f'parameters: {error}')
+            return SetParametersResult(successful=False, reason=str(error))
+        return SetParametersResult(successful=True)
+
+    # -- goals -------------------------------------------------------------------------
 
     def execute_plan_callback(self, goal_handle):
         """Execute callback of ``~/execute_plan`` (one goal at a time, newer goals preempt)."""
@@ -52,46 +299,114 @@ class ExecuteCallbacks:
         terminate(goal_handle, 'abort', self.get_logger())
         return result
 
+    def _prepare(self, goal_handle):
+        """Return ``(settings, plan, commands, clipped rows, expected shift)`` of a goal."""
+        solver = self._solver
+        model = solver.model
+        settings = self.execution_settings(model.input_dim)
+        plan = self.plan(solver, conversions.plan_kwargs(goal_handle.request, model.state_dim))
+        commands, clipped = clip_commands(plan.u, settings.max_command)
+        expected = plan.shift
+        if clipped:
+            chain = solver.cache.sampled(plan.horizon, plan.sample_time).chain
+            expected = terminal_shift(chain.A_d, chain.B_d, commands, plan.w)
+            self.get_logger().warning(
+                f'execute_plan: max_command clips {clipped} of {plan.steps} steps; expected '
+                f'shift {expected:.6g} instead of {plan.shift:.6g}')
+        return settings, plan, commands, clipped, expected
+
     def _stream(self, goal_handle, run):
         result = ExecutePlan.Result()
         if run.stop_reason is not None:
-            return self._finish(goal_handle, run, result, 0, 0)
-        solver = self._solver
+            return self._finish(goal_handle, run, result, 0)
         try:
-            plan = self.plan(solver, conversions.plan_kwargs(goal_handle.request,
-                                                             solver.model.state_dim))
+            settings, plan, commands, clipped, expected = self._prepare(goal_handle)
         except (ModelError,) + INTERNAL_ERRORS as error:
             return self._abort(goal_handle, result, 'execute_plan', error)
-        if self.publish_on_execute:
-            self._trajectory_pub.publish(self.trajectory_msg(plan))
-        start = self.get_clock().now()
-        published = 0
+        result.steps_clipped = clipped
+        result.planned_shift = float(plan.shift)
+        result.expected_shift = float(expected)
+        dt = plan.sample_time
+        tolerance = Duration(nanoseconds=int(round(settings.tolerance(dt) * 1e9)))
+        clock = self.get_clock()
+        last = None
+        skipped = 0
         try:
+            if self.publish_on_execute:
+                self._trajectory_pub.publish(self.trajectory_msg(plan))
+            start = clock.now()
+            if settings.joints:
+                self._joint_trajectory_pub.publish(conversions.joint_trajectory_msg(
+                    commands, settings.joints, settings.trajectory_field, dt,
+                    stamp=start.to_msg(), final_row=self._final_row(settings, commands[-1])))
             for k in range(plan.steps + 1):
-                if not self._wait_until(start, k * plan.sample_time, run):
+                deadline = start + Duration(nanoseconds=int(round(k * dt * 1e9)))
+                if not self._wait_until(deadline, run):
                     break
                 if k == plan.steps:
                     break  # the last row has been held until T
-                command = conversions.command_msg(plan.u[k])
+                if clock.now() - deadline > tolerance:
+                    skipped += 1  # its time has passed: never sent late
+                    continue
+                command = conversions.command_msg(commands[k])
                 self._command_pub.publish(command)
-                published = k + 1
+                last = commands[k]
+                result.steps_published += 1
                 goal_handle.publish_feedback(ExecutePlan.Feedback(
-                    step=k, time_from_start=k * plan.sample_time, command=command.data))
+                    step=k, time_from_start=k * dt, command=command.data,
+                    steps_skipped=skipped))
         except GONE as error:  # the context went down mid-step
             run.stop('shutdown' if not self.context.ok()
                      else f'internal error: {type(error).__name__}: {error}')
-        return self._finish(goal_handle, run, result, published, plan.steps)
+        result.steps_skipped = skipped
+        self._stream_stats.record(plan.steps, skipped, clipped)
+        result.final_command = self._send_final(settings, last, plan.input_dim,
+                                                early=run.stop_reason is not None)
+        return self._finish(goal_handle, run, result, plan.steps)
 
-    def _wait_until(self, start, offset, run):
+    @staticmethod
+    def _final_row(settings, last):
+        """Return the final command after ``last``: zeros, ``last`` itself (hold), or None."""
+        if settings.final_command == 'zero':
+            return np.zeros(len(last))
+        if settings.final_command == 'hold':
+            return np.asarray(last, dtype=float)
+        return None
+
+    def _send_final(self, settings, last, input_dim, early):
         """
-        Wait until ``start + offset`` on the node's clock; False when the goal must stop.
+        Publish the final command on ``~/control_command`` (and ``~/joint_trajectory``).
+
+        ``hold`` repeats the last command sent (nothing when none was sent).  An
+        early end with ``joints`` set replaces the controller's trajectory by one
+        point at ``time_from_start = 0``, stamped zero ("now").  Returns the
+        ``final_command`` word of the result ("" when ``hold`` had nothing to repeat
+        or the context was already down).
+        """
+        base = np.zeros(input_dim) if last is None else last
+        row = None if settings.final_command == 'hold' and last is None else (
+            self._final_row(settings, base))
+        if row is None:
+            return settings.final_command if settings.final_command == 'none' else ''
+        try:
+            self._command_pub.publish(conversions.command_msg(row))
+            if settings.joints and early:
+                self._joint_trajectory_pub.publish(conversions.joint_trajectory_msg(
+                    row.reshape(1, -1), settings.joints, settings.trajectory_field, 0.0))
+        except GONE as error:  # the context is already down: nobody to tell
+            self.get_logger().warning(f'execute_plan: final command not sent: {error}')
+            return ''
+        return settings.final_command
+
+    def _wait_until(self, deadline, run):
+        """
+        Wait until ``deadline`` on the node's clock; False when the goal must stop.
 
         With system time the wait is one timed wait on the goal's event (a cancel
         or a preemption wakes it at once); with simulated time (``use_sim_time``)
         the clock is polled every :data:`SIM_TIME_POLL` seconds.
         """
         clock = self.get_clock()
-        deadline = start + Duration(nanoseconds=int(round(offset * 1e9)))
         while True:
             if run.stop_reason is not None:
                 return False
@@ -105,19 +420,38 @@ class ExecuteCallbacks:
                 remaining = min(remaining, SIM_TIME_POLL)
             run.wake.wait(remaining)
 
-    def _finish(self, goal_handle, run, result, published, steps):
-        result.steps_published = published
+    def _finish(self, goal_handle, run, result, steps):
+        published = result.steps_published
+        skipped = f', {result.steps_skipped} skipped (late)' if result.steps_skipped else ''
         reason = run.stop_reason
         if reason is None:
             result.success = True
-            result.message = f'published {published} of {steps} steps'
+            result.message = f'published {published} of {steps} steps{skipped}'
             self._stats.note(plan_done=True)
             terminate(goal_handle, 'succeed', self.get_logger())
             return result
         result.success = False
         how, words = stop_outcome(reason)
-        result.message = f'{words} after {published} of {steps} steps'
+        result.message = f'{words} after {published} of {steps} steps{skipped}'
         if reason not in STOP_OUTCOMES:
             self.get_logger().error(f'execute_plan: {result.message}')
         terminate(goal_handle, how, self.get_logger())
         return result
+
+    # -- diagnostics -------------------------------------------------------------------
+
+    def diagnostic_status(self):
+        """Return the node's status with the stream's figures (WARN when too many were late)."""
+        status = super().diagnostic_status()
+        total, steps, skipped, clipped = self._stream_stats.snapshot()
+        fraction = skipped / steps if steps else 0.0
+        limit = self.get_parameter('skipped_warn_fraction').value
+        if fraction > limit and status.level == DiagnosticStatus.OK:
+            status.level = DiagnosticStatus.WARN
+            status.message = (f'the last execution skipped {skipped} of {steps} steps (late), '
+                              f'more than skipped_warn_fraction = {limit:g}')
+        status.values.extend(KeyValue(key=key, value=str(value)) for key, value in (
+            ('steps_skipped', total), ('last_plan_steps', steps),
+            ('last_plan_skipped', skipped), ('last_plan_clipped', clipped),
+            ('final_command', self.get_parameter('final_command').value)))
+        return status

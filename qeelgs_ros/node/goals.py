@@ -23,6 +23,7 @@ STOP_OUTCOMES = {
     'canceled': ('canceled', 'canceled'),
     'preempted': ('abort', 'preempted by a newer goal'),
     'shutdown': ('abort', 'node shutting down'),
+    'deactivated': ('abort', 'node deactivated'),
 }
 
 

@@ -37,7 +37,9 @@ from rclpy.action import ActionServer, GoalResponse
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import qos_profile_system_default
 from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
 
 from .diagnostics import DIAGNOSTIC_NAME, DiagnosticsCallbacks, Stats
 from .execute import ExecuteCallbacks
@@ -122,6 +124,11 @@ class QeelgsNode(ParameterCallbacks, QueryCallbacks, ExecuteCallbacks, ValidateC
             ControlTrajectory, '~/control_trajectory', _LATCHED)
         self._command_pub = self.create_publisher(Float64MultiArray, '~/control_command', 10)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        # ros2_control: plans as JointTrajectory when `joints` is set; the execution
+        # parameters (final command, deadlines, limits, joints) are the stream's own.
+        self._joint_trajectory_pub = self.create_publisher(
+            JointTrajectory, '~/joint_trajectory', qos_profile_system_default)
+        self.declare_execution_parameters()
 
         # The scalar queries live on a helper node with its own executor (see main()): its
         # wait set is four entities, and the answer is computed in the thread that waited

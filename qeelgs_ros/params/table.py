@@ -2,7 +2,10 @@
 The one table of every parameter of the node and of ``qeelgs --params``.
 
 Model parameters (:data:`MODEL_PARAMETERS`) describe the plant, the event and
-the horizon; node parameters (:data:`NODE_PARAMETERS`) tune the node only.  The
+the horizon; node parameters (:data:`NODE_PARAMETERS`) tune the node only;
+execution parameters (:data:`EXECUTION_PARAMETERS`) shape the command stream of
+``~/execute_plan`` and its ros2_control outputs (declared and checked by
+:mod:`qeelgs_ros.node.execute`).  The
 node declares its ROS parameters from this table (types, ranges, read-only
 flags) and the README and ``docs/node.md`` list it (:func:`markdown_table`,
 checked by a test).  Nothing here imports ROS.
@@ -18,12 +21,18 @@ try:
 except ImportError:  # older validation package without the cheap exports
     from ..validation.checks import DEFAULT_PATHS, MAX_PATHS
 
-__all__ = ['MAX_PLAN_STEPS', 'MODEL_PARAMETER_NAMES', 'MODEL_PARAMETERS', 'NODE_PARAMETERS',
-           'PARAMETERS', 'ParameterSpec', 'markdown_table', 'spec_of']
+__all__ = ['EXECUTION_PARAMETERS', 'FINAL_COMMANDS', 'MAX_PLAN_STEPS', 'MODEL_PARAMETER_NAMES',
+           'MODEL_PARAMETERS', 'NODE_PARAMETERS', 'PARAMETERS', 'ParameterSpec',
+           'TRAJECTORY_FIELDS', 'markdown_table', 'spec_of']
 
 #: Default of ``max_plan_steps``: the largest plan PlanTrajectory, ExecutePlan and
 #: ``qeelgs plan`` produce.
 MAX_PLAN_STEPS = 1_000_000
+
+#: Values of ``final_command``: what an execution sends when it ends.
+FINAL_COMMANDS = ('zero', 'hold', 'none')
+#: Values of ``trajectory_field``: the ``JointTrajectoryPoint`` field that carries the command.
+TRAJECTORY_FIELDS = ('effort', 'velocities', 'accelerations', 'positions')
 
 #: Type words of the Markdown tables.
 _KIND_WORDS = {'int': 'int', 'double': 'double', 'double_array': 'double array',
@@ -125,8 +134,31 @@ NODE_PARAMETERS = (
                   minimum=0, maximum=2 ** 32 - 1, node_only=True),
 )
 
+EXECUTION_PARAMETERS = (
+    ParameterSpec('final_command', 'string', 'zero',
+                  'Command sent once when an execution ends (success, cancel, preemption, '
+                  'abort, shutdown): zero, hold (the last command again) or none.',
+                  node_only=True),
+    ParameterSpec('late_tolerance', 'double', 0.0,
+                  'A command later than this is skipped, never sent late [s]; 0: half a step.',
+                  minimum=0.0, maximum=3600.0, node_only=True),
+    ParameterSpec('skipped_warn_fraction', 'double', 0.01,
+                  '/diagnostics warns when the last execution skipped more than this fraction '
+                  'of its steps.', minimum=0.0, maximum=1.0, node_only=True),
+    ParameterSpec('max_command', 'double_array', [],
+                  'Optional limits |u_i| <= max_command[i] (m numbers > 0) applied to every '
+                  'command; empty: no limit.', node_only=True),
+    ParameterSpec('joints', 'string', '',
+                  'Joint names, one per input (a list, or one comma-separated string); set: '
+                  'every plan is also published on ~/joint_trajectory; empty: it is not.',
+                  node_only=True),
+    ParameterSpec('trajectory_field', 'string', 'effort',
+                  'JointTrajectory point field of the command: effort, velocities, '
+                  'accelerations or positions.', node_only=True),
+)
+
 #: Every parameter, model first.
-PARAMETERS = MODEL_PARAMETERS + NODE_PARAMETERS
+PARAMETERS = MODEL_PARAMETERS + NODE_PARAMETERS + EXECUTION_PARAMETERS
 MODEL_PARAMETER_NAMES = tuple(spec.name for spec in MODEL_PARAMETERS)
 _BY_NAME = {spec.name: spec for spec in PARAMETERS}
 

@@ -65,9 +65,9 @@ def test_execute_plan_streams_the_engine_plan(client, commands):
     plan = Solver(load_model(DRONE)).plan(p1=0.9, p0=0.7)
     assert status == GoalStatus.STATUS_SUCCEEDED, result.message
     assert result.success and result.steps_published == plan.steps == 10
-    assert commands.wait_count(10)
+    assert commands.wait_count(11)  # the plan, then the final command (zeros)
     rows = np.array([list(m.data) for m in commands.snapshot()])
-    assert np.array_equal(rows, plan.u)
+    assert np.array_equal(rows[:-1], plan.u) and not rows[-1].any()
     assert commands.messages[0].layout.dim[0].label == 'u'
     assert feedback.collector.wait_count(10)
     steps = [f.step for f in feedback.messages]
@@ -93,9 +93,9 @@ def test_cancel_stops_within_one_step(client, commands):
     assert not result.success and 'canceled after' in result.message
     assert published_before_cancel <= result.steps_published <= published_before_cancel + 1
     assert result.steps_published < 50
-    assert commands.wait_count(result.steps_published)
+    assert commands.wait_count(result.steps_published + 1)  # and the final command
     time.sleep(0.3)  # nothing more may come
-    assert len(commands.snapshot()) == result.steps_published
+    assert len(commands.snapshot()) == result.steps_published + 1
 
 
 def test_queries_are_answered_while_a_plan_runs(client):
