@@ -6,6 +6,7 @@ Exit codes: 0 success (an infeasible request is an answer: ``feasible: false``),
 """
 
 import argparse
+import os
 import sys
 
 from . import offline, query, validate
@@ -39,6 +40,12 @@ def main(argv=None):
     except KeyboardInterrupt:
         sys.stderr.write(f'qeelgs {args.command}: interrupted\n')
         return 130
+    except BrokenPipeError:
+        # The reader has gone (`qeelgs ... | head`): stop quietly; what is left to flush at
+        # exit goes nowhere.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        return 0
 
 
 if __name__ == '__main__':

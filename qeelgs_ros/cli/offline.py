@@ -57,9 +57,8 @@ def plan(args):
     result = solver.plan(p1=args.p1, q1=args.q1, p0=args.p0, q0=args.q0, w=args.w,
                          horizon=args.horizon, sample_time=args.sample_time, mode=args.mode)
     record = _record(result)
-    if args.csv:
-        write_csv(args.csv, result.sample_time, result.u)
-    emit('plan', record, args.json, skip=() if args.json else ('u',))
+    stream = write_csv(args.csv, result.sample_time, result.u) if args.csv else None
+    emit('plan', record, args.json, stream=stream, skip=() if args.json else ('u',))
     return 0
 
 
@@ -83,5 +82,5 @@ def register(subparsers, parent):
             add(sub)
         options.add_query(sub)
         if name == 'plan':
-            sub.add_argument('--csv', metavar='FILE', help='also write the sequence as CSV')
+            options.add_csv(sub)
         sub.set_defaults(handler=handler)

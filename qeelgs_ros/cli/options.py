@@ -62,3 +62,10 @@ def add_energy(parser):
     """``--energy E``: an energy budget."""
     parser.add_argument('--energy', type=number, required=True,
                         help='energy budget E (dimensionless)')
+
+
+def add_csv(parser):
+    """``--csv FILE``: also write the sequence as CSV (``-``: to standard output)."""
+    parser.add_argument('--csv', metavar='FILE',
+                        help='also write the sequence as CSV; - writes it to standard output '
+                             '(the summary then goes to standard error)')

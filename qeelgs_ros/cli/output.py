@@ -5,11 +5,16 @@ import json
 import math
 import sys
 
+from .records import sampled_note
+
 TITLES = {
     'energy': 'Minimal energy (quantile-energy equality)',
     'snr': 'Controllability-to-noise ratio R_T^2',
     'probability': 'Reachable probabilities at an energy budget',
     'plan': 'Optimal ZOH command sequence',
+    'execute': 'ExecutePlan result',
+    'validate': 'Validate result (Monte Carlo checks)',
+    'diagnostics': 'Node status (/diagnostics)',
 }
 
 
@@ -43,19 +48,38 @@ def emit(kind, record, as_json, stream=None, skip=()):
         stream.write(json.dumps(json_safe(record), allow_nan=False) + '\n')
         return
     stream.write(TITLES.get(kind, kind) + '\n')
-    keys = [key for key in record if key not in skip]
+    note = sampled_note(record)
+    keys = [key for key in record if key not in skip and not (key == 'reason' and note)]
     width = max((len(key) for key in keys), default=0)
     for key in keys:
         stream.write(f'  {key:<{width}}  {_format(record[key])}\n')
     reason = record.get('reason')
-    if reason and 'reason' in skip:
+    if reason and 'reason' in skip and not note:
         stream.write(f'  {reason}\n')
+    if note:
+        stream.write(f'  note: {reason}\n')
+
+
+def _write_rows(stream, sample_time, u):
+    writer = csv.writer(stream)
+    writer.writerow(['t_start'] + [f'u{i}' for i in range(len(u[0]) if len(u) else 0)])
+    for k, row in enumerate(u):
+        writer.writerow([repr(k * sample_time)] + [repr(float(x)) for x in row])
 
 
 def write_csv(path, sample_time, u):
-    """Write a plan as CSV: ``t_start, u0, ..., u{m-1}``; row k holds on [k dt, (k+1) dt)."""
+    """
+    Write a plan as CSV: ``t_start, u0, ..., u{m-1}``; row k holds on [k dt, (k+1) dt).
+
+    ``path`` ``-`` writes to standard output and returns ``sys.stderr``, the
+    stream the summary goes to instead; a file is announced on standard error
+    (``wrote 10 rows to plan.csv``) and None is returned (summary on stdout).
+    """
+    if path == '-':
+        _write_rows(sys.stdout, sample_time, u)
+        sys.stdout.flush()
+        return sys.stderr
     with open(path, 'w', newline='', encoding='utf-8') as stream:
-        writer = csv.writer(stream)
-        writer.writerow(['t_start'] + [f'u{i}' for i in range(len(u[0]) if len(u) else 0)])
-        for k, row in enumerate(u):
-            writer.writerow([repr(k * sample_time)] + [repr(float(x)) for x in row])
+        _write_rows(stream, sample_time, u)
+    sys.stderr.write(f'wrote {len(u)} rows to {path}\n')
+    return None

@@ -1,6 +1,9 @@
 """
 ``qeelgs query energy|snr|probability|plan``: the offline questions, asked of a running node.
 
+(``qeelgs query execute|validate|diagnostics``, the actions and the status,
+are in :mod:`qeelgs_ros.cli.actions`.)
+
 The options are those of the offline subcommands (without ``--params``) plus
 ``--node`` (default ``/qeelgs``) and ``--timeout``.  The output has the keys
 and values of the offline command's output, so the two can be diffed.
@@ -13,13 +16,11 @@ rclpy is imported inside the handler only: the offline subcommands work
 without ROS.
 """
 
-import os
 import sys
-import threading
-import time
 
-from . import options
+from . import actions, options
 from .output import emit, write_csv
+from .session import QueryTimeout, RosSession
 
 #: kind -> (service type name, service name, help text).
 SERVICES = {
@@ -60,52 +61,16 @@ def node_name(text):
 
 def call_service(srv_type, name, request, timeout):
     """
-    Call ``name`` once from a short-lived node; return the response, or None on a timeout.
+    Call ``name`` once from a short-lived node (:class:`RosSession`); return the response.
 
-    The node has its own context and no signal handlers (Ctrl-C raises
-    KeyboardInterrupt here as usual); an executor spins it in a background
-    thread (``spin_once`` in a loop, stopped by a flag before the executor is
-    shut down) while this thread waits for the future.
+    Raises
+    ------
+    QueryTimeout
+        Saying whether the service was not found or did not answer.
+
     """
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
-
-    context = Context()
-    rclpy.init(args=[], context=context, signal_handler_options=SignalHandlerOptions.NO)
-    node = executor = thread = None
-    stop = threading.Event()
-
-    def spin():
-        while not stop.is_set() and context.ok():
-            executor.spin_once(timeout_sec=0.5)
-
-    try:
-        node = rclpy.create_node(f'qeelgs_query_{os.getpid()}', context=context,
-                                 start_parameter_services=False, enable_rosout=False)
-        executor = SingleThreadedExecutor(context=context)
-        executor.add_node(node)
-        wakeup = node.create_guard_condition(lambda: None)
-        thread = threading.Thread(target=spin, daemon=True)
-        thread.start()
-        client = node.create_client(srv_type, name)
-        deadline = time.monotonic() + timeout
-        while not client.service_is_ready():
-            if time.monotonic() >= deadline:
-                return None
-            time.sleep(0.01)
-        return client.call(request, timeout_sec=max(deadline - time.monotonic(), 0.1))
-    finally:
-        stop.set()
-        if thread is not None:
-            wakeup.trigger()
-            thread.join(5.0)
-        if executor is not None:
-            executor.shutdown()
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown(context=context)
+    with RosSession() as session:
+        return session.call(srv_type, name, request, timeout)
 
 
 def _handler(kind):
@@ -116,12 +81,11 @@ def _handler(kind):
         type_name, service, _ = SERVICES[kind]
         srv_type = getattr(srv, type_name)
         name = f'{node_name(args.node)}/{service}'
-        response = call_service(srv_type, name, build_request(kind, args, srv_type.Request),
-                                args.timeout)
-        if response is None:
-            sys.stderr.write(f'qeelgs query {kind}: error: no answer from {name} within '
-                             f'{args.timeout:g} s (is the node running, on the same '
-                             'ROS_DOMAIN_ID?)\n')
+        try:
+            response = call_service(srv_type, name,
+                                    build_request(kind, args, srv_type.Request), args.timeout)
+        except QueryTimeout as error:
+            sys.stderr.write(f'qeelgs query {kind}: error: {error}\n')
             return 1
         if not response.success:
             message = ' '.join(response.message.split())
@@ -129,10 +93,12 @@ def _handler(kind):
             return 2
         energy = getattr(args, 'energy', None)
         record = conversions.record_from_response(kind, response, energy=energy)
+        stream = None
         if kind == 'plan' and args.csv:
-            write_csv(args.csv, response.trajectory.sample_time,
-                      conversions.trajectory_rows(response.trajectory))
-        emit(kind, record, args.json, skip=('u',) if kind == 'plan' and not args.json else ())
+            stream = write_csv(args.csv, response.trajectory.sample_time,
+                               conversions.trajectory_rows(response.trajectory))
+        emit(kind, record, args.json, stream=stream,
+             skip=('u',) if kind == 'plan' and not args.json else ())
         return 0
     run.__doc__ = f'``qeelgs query {kind}``: {SERVICES[kind][2]}, answered by the node.'
     return run
@@ -160,7 +126,8 @@ def register(subparsers, parent):
             add(sub)
         options.add_query(sub)
         if kind == 'plan':
-            sub.add_argument('--csv', metavar='FILE', help='also write the sequence as CSV')
+            options.add_csv(sub)
             sub.add_argument('--publish', action='store_true',
                              help='the node also publishes the plan on ~/control_trajectory')
         sub.set_defaults(handler=_handler(kind))
+    actions.register(kinds, parent)

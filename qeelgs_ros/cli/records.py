@@ -6,17 +6,37 @@ diffed: sampled-data keys without a value (no sample time configured) and an
 empty ``reason`` are left out.
 """
 
-__all__ = ['SAMPLED_KEYS', 'tidy_record']
+__all__ = ['SAMPLED_KEYS', 'SAMPLED_REASON', 'sampled_note', 'tidy_record']
 
 #: Record keys left out when their value is None (no sample time).
 SAMPLED_KEYS = ('sample_time', 'steps', 'e_min_zoh', 'e_min_discrete', 'r2_zoh', 'r2_discrete')
 
 
+#: Start of the ``reason`` given when sampled-data figures are absent.
+SAMPLED_REASON = 'sampled-data figures absent'
+
+
 def tidy_record(record):
-    """Drop the sampled-data keys whose value is None and an empty ``reason``; return it."""
-    for key in SAMPLED_KEYS:
-        if key in record and record[key] is None:
-            del record[key]
+    """
+    Drop the sampled-data keys whose value is None and an empty ``reason``; return it.
+
+    When sampled-data figures were dropped, ``reason`` says which and why (no
+    sample time, or a horizon that is not a multiple of it), after any reason
+    already there.
+    """
+    absent = [key for key in SAMPLED_KEYS if key in record and record[key] is None]
+    for key in absent:
+        del record[key]
+    if absent:
+        horizon = record.get('horizon')
+        why = (f'{SAMPLED_REASON} ({", ".join(absent)}): no sample time is configured or given, '
+               f'or the horizon {horizon!r} is not an integer multiple of it')
+        record['reason'] = f"{record['reason']}; {why}" if record.get('reason') else why
     if not record.get('reason'):
         record.pop('reason', None)
     return record
+
+
+def sampled_note(record):
+    """Return whether ``record``'s reason is only the note on absent sampled-data figures."""
+    return str(record.get('reason', '')).startswith(SAMPLED_REASON)

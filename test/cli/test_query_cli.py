@@ -111,7 +111,7 @@ def test_console_script_against_the_node(client):
 def test_no_node_exits_1(ros, capsys):
     code, out, err = run(capsys, 'query', 'snr', '--node', '/nobody_here', '--timeout', '0.5')
     assert code == 1 and out == ''
-    assert 'no answer from /nobody_here/compute_snr' in err
+    assert 'service /nobody_here/compute_snr not found within 0.5 s' in err
 
 
 def test_offline_commands_do_not_import_rclpy():
