@@ -9,8 +9,14 @@ validation, and compares every number with the engine run offline in this
 process.  Then the node is stopped with SIGINT.
 
 DDS discovery stays on the loopback interface
-(``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) and the demo picks its own
-``ROS_DOMAIN_ID`` (from its process id) unless one is set.  Exit code 0 when
+(``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) and the demo runs on a private
+ROS domain: the first of ``QEELGS_DEMO_DOMAIN_ID`` (one domain or a
+comma-separated list) that is free, else of a few derived from its process
+id (never the inherited ``ROS_DOMAIN_ID``, where ``make run`` may serve).
+Before starting its node it listens for another qeelgs node on a candidate
+domain and skips the domain when it finds one; when every candidate is taken
+it refuses with a message.  So two demos, or a demo beside ``make run``,
+never talk to each other's node.  Exit code 0 when
 the node answered and online and offline agree, 1 otherwise.
 """
 
@@ -27,9 +33,15 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PARAMS = os.path.join(ROOT, 'config', 'drone_altitude.yaml')
 TIMEOUT = 30.0
+#: Variable that fixes the demo's domain.
+DOMAIN_VARIABLE = 'QEELGS_DEMO_DOMAIN_ID'
+#: How long [s] the demo listens for another qeelgs node before starting its own.
+PROBE_TIME = 5.0
+#: Domains tried when none is given.
+CANDIDATES = 5
 
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 101))
+os.environ.pop('ROS_STATIC_PEERS', None)
 if ROOT not in sys.path:
     sys.path.insert(0, ROOT)
 
@@ -41,6 +53,51 @@ def start_node(log):
     command += ['--ros-args', '--params-file', PARAMS]
     return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
                             stdin=subprocess.DEVNULL, env=dict(os.environ), cwd=ROOT)
+
+
+def candidate_domains():
+    """Return the domains to try: the given ones (``7`` or ``7,8,9``) or a few from the pid."""
+    given = os.environ.get(DOMAIN_VARIABLE)
+    if given:
+        return [int(item) for item in given.split(',') if item.strip()]
+    first = os.getpid() % 101
+    return [1 + (first + 17 * k) % 101 for k in range(CANDIDATES)]
+
+
+def other_qeelgs_nodes(node):
+    """Return the qeelgs nodes ``node`` discovers within :data:`PROBE_TIME` seconds."""
+    deadline = time.monotonic() + PROBE_TIME
+    found = []
+    while time.monotonic() < deadline and not found:
+        found = [f'{namespace.rstrip("/")}/{name}'
+                 for name, namespace in node.get_node_names_and_namespaces()
+                 if name == 'qeelgs' or name.startswith('_qeelgs')]
+        time.sleep(0.1)
+    return found
+
+
+def private_domain(rclpy):
+    """
+    Initialize rclpy on a domain without another qeelgs node; return it (None: refused).
+
+    A candidate domain with a qeelgs node is skipped for the next; when none
+    is left the demo refuses with a message.
+    """
+    from rclpy.signals import SignalHandlerOptions
+    for domain in candidate_domains():
+        rclpy.init(args=[], domain_id=domain, signal_handler_options=SignalHandlerOptions.NO)
+        probe = rclpy.create_node('qeelgs_demo_probe')
+        found = other_qeelgs_nodes(probe)
+        probe.destroy_node()
+        if not found:
+            os.environ['ROS_DOMAIN_ID'] = str(domain)
+            return domain
+        rclpy.try_shutdown()
+        print(f'qeelgs demo: ROS_DOMAIN_ID={domain} already has a qeelgs node '
+              f'({", ".join(found)})', file=sys.stderr)
+    print('qeelgs demo: error: no private ROS domain: every domain tried has a qeelgs node; '
+          f'set {DOMAIN_VARIABLE} to a free domain (0-101) or a list of them', file=sys.stderr)
+    return None
 
 
 def wait_future(future, timeout=TIMEOUT):
@@ -121,7 +178,8 @@ def execute_plan(client, goal_type, goal):
             feedback_callback=lambda msg: feedback.append(msg.feedback)))
         response = wait_future(client.in_spin_thread(handle.get_result_async))
         deadline = time.monotonic() + 2.0
-        while len(commands) < response.result.steps_published and time.monotonic() < deadline:
+        expected = response.result.steps_published + (response.result.final_command != '')
+        while len(commands) < expected and time.monotonic() < deadline:
             time.sleep(0.01)
         return response.status, response.result, commands, len(feedback)
     finally:
@@ -158,16 +216,16 @@ def main():
     from qeelgs_interfaces.srv import (ComputeMinEnergy, ComputeProbability, ComputeSnr,
                                        PlanTrajectory)
     import rclpy
-    from rclpy.signals import SignalHandlerOptions
 
     from qeelgs_ros.engine import Solver
     from qeelgs_ros.params import load_model
 
+    if private_domain(rclpy) is None:
+        return 1
     print(f'qeelgs demo: node on {os.path.relpath(PARAMS, ROOT)}, '
-          f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']}, discovery on localhost")
+          f"ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']} (private), discovery on localhost")
     log = tempfile.NamedTemporaryFile(prefix='qeelgs_demo_node_', suffix='.log', delete=False)
     process = start_node(log)
-    rclpy.init(args=[], signal_handler_options=SignalHandlerOptions.NO)
     client = Client(rclpy)
     offline = Solver(load_model(PARAMS))
     rows = []
@@ -206,9 +264,11 @@ def main():
 
         status, result, commands, feedback = execute_plan(
             client, ExecutePlan, ExecutePlan.Goal(p1=0.9, p0=0.7))
-        ok &= result.success and len(commands) == expected.steps
+        # One command per step, then the final command (final_command: zero).
+        ok &= result.success and len(commands) == expected.steps + 1
         ok &= compare(rows, 'execute_plan commands == plan.u',
-                      bool(np.array_equal(np.array(commands), expected.u)), True)
+                      bool(np.array_equal(np.array(commands[:-1]), expected.u)), True)
+        ok &= compare(rows, 'execute_plan final command', commands[-1], [0.0])
 
         v_status, validation = run_validation(client, Validate,
                                               Validate.Goal(p1=0.9, p0=0.7, paths=20000, seed=1))
