@@ -13,7 +13,7 @@ import sys
 
 import pytest
 from support.paths import ROOT
-from support.ros_harness import DRONE, NodeProcess, RosClient, ros_env, STARTUP_TIMEOUT
+from support.ros_harness import DRONE, NodeProcess, ros_env, RosClient, STARTUP_TIMEOUT
 
 pytestmark = pytest.mark.ros
 
