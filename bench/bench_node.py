@@ -440,6 +440,218 @@ def run(quick=False):
     }
 
 
+# -- lateness section: command-stream lateness against a bare rclpy timer -------------------
+#
+# ``python bench/bench_node.py --lateness [--quick]``.  The node streams an ExecutePlan goal
+# at 100 Hz and at 1 kHz while a bare rclpy timer (its own process, a SingleThreadedExecutor)
+# publishes the same Float64MultiArray at the same rate in the same time window, idle and
+# with 8 query client processes calling ~/compute_min_energy back to back.  The lateness of
+# command k is its DDS source timestamp minus its due time: the node's planned start (the
+# header.stamp of its ~/joint_trajectory, so the node runs with `joints` set) plus k dt; the
+# timer's start (printed by its process) plus k dt.  Skipped steps come from the result.
+
+#: Target: p99 lateness of the node's stream at most this many times the bare timer's.
+TARGET_LATENESS_RATIO = 1.2
+LATENESS_RATES = (100.0, 1000.0)
+LATENESS_LOAD = 8
+BARE_TIMER_TOPIC = '/qeelgs_bench_timer/commands'
+
+
+def serve_timer(dt, steps):
+    """Publish ``steps`` Float64MultiArray commands every ``dt`` s from a bare rclpy timer."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import Float64MultiArray
+
+    from qeelgs_ros.node.conversions import command_msg
+    rclpy.init(args=[])
+    node = rclpy.create_node(f'qeelgs_bench_timer_{os.getpid()}')
+    publisher = node.create_publisher(Float64MultiArray, BARE_TIMER_TOPIC, 10)
+    while publisher.get_subscription_count() == 0:
+        time.sleep(0.01)
+    print('ready', flush=True)
+    sys.stdin.readline()
+    sent = [0]
+    row = [0.0]
+    start = node.get_clock().now().nanoseconds
+
+    def tick():
+        if sent[0] < steps:
+            publisher.publish(command_msg(row))
+            sent[0] += 1
+
+    timer = node.create_timer(dt, tick)
+    print(json.dumps({'start_ns': start}), flush=True)
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    try:
+        while sent[0] < steps:
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        node.destroy_timer(timer)
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def _lateness_figures(lateness_s, skipped, steps):
+    figures = _percentiles(lateness_s) if lateness_s else {}
+    figures.update(skipped=skipped, steps=steps)
+    return figures
+
+
+def _lateness_case(client, dt, horizon, load, env):
+    """One stream of the node and one of the bare timer at the same time; their lateness."""
+    from qeelgs_interfaces.action import ExecutePlan
+    from rclpy.action import ActionClient
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float64MultiArray
+    from trajectory_msgs.msg import JointTrajectory
+
+    steps = int(round(horizon / dt))
+    qos = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)
+    node_stamps, timer_stamps, feedback, plans = [], [], [], []
+    subscriptions = [
+        client.node.create_subscription(
+            Float64MultiArray, f'{NODE}/control_command',
+            lambda msg, info: node_stamps.append(info['source_timestamp']), qos),
+        client.node.create_subscription(
+            Float64MultiArray, BARE_TIMER_TOPIC,
+            lambda msg, info: timer_stamps.append(info['source_timestamp']), qos),
+        client.node.create_subscription(JointTrajectory, f'{NODE}/joint_trajectory',
+                                        plans.append, 10)]
+    timer = subprocess.Popen([sys.executable, os.path.abspath(__file__), '--bare-timer',
+                              repr(dt), str(steps)], stdin=subprocess.PIPE,
+                             stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env,
+                             cwd=ROOT, text=True)
+    loaders = [subprocess.Popen([sys.executable, os.path.abspath(__file__), '--load-client',
+                                 f'{NODE}/{SERVICE}', '--duration', repr(horizon + 3.0)],
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                stderr=subprocess.DEVNULL, env=env, cwd=ROOT, text=True)
+               for _ in range(load)]
+    action = ActionClient(client.node, ExecutePlan, f'{NODE}/execute_plan')
+    try:
+        if not action.wait_for_server(timeout_sec=TIMEOUT):
+            raise TimeoutError('execute_plan is not available')
+        for process in [timer] + loaders:
+            if process.stdout.readline().strip() != 'ready':
+                raise RuntimeError('a helper process did not start')
+        time.sleep(0.5)  # let the subscriptions match
+        for process in loaders:
+            process.stdin.write('go\n')
+            process.stdin.flush()
+        goal = ExecutePlan.Goal(p1=0.9, p0=0.7, horizon=horizon, sample_time=dt)
+        timer.stdin.write('go\n')
+        timer.stdin.flush()
+        handle = _wait(_wait(client.executor.create_task(
+            action.send_goal_async, goal,
+            feedback_callback=lambda msg: feedback.append(msg.feedback.step))))
+        timer_start = json.loads(timer.stdout.readline())['start_ns']
+        result = _wait(_wait(client.executor.create_task(handle.get_result_async)),
+                       horizon + TIMEOUT).result
+        timer.wait(horizon + TIMEOUT)
+        deadline = time.monotonic() + 3.0
+        while (len(node_stamps) < result.steps_published or len(timer_stamps) < steps
+               or not plans) and time.monotonic() < deadline:
+            time.sleep(0.01)
+        while len(feedback) < result.steps_published and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        action.destroy()
+        for subscription in subscriptions:
+            client.node.destroy_subscription(subscription)
+        for process in [timer] + loaders:
+            if process.poll() is None:
+                process.kill()
+            process.wait()
+    start = plans[-1].header.stamp.sec * 10 ** 9 + plans[-1].header.stamp.nanosec
+    dt_ns = int(round(dt * 1e9))
+    node_late = [(stamp - start - k * dt_ns) * 1e-9
+                 for k, stamp in zip(feedback, node_stamps[:result.steps_published])]
+    timer_late = [(stamp - timer_start - (k + 1) * dt_ns) * 1e-9
+                  for k, stamp in enumerate(timer_stamps[:steps])]
+    node = _lateness_figures(node_late, result.steps_skipped, steps)
+    bare = _lateness_figures(timer_late, steps - len(timer_stamps), steps)
+    ratio = node['p99'] / bare['p99'] if node.get('p99') and bare.get('p99') else float('nan')
+    return {'rate_hz': 1.0 / dt, 'clients': load, 'node_lateness_s': node,
+            'bare_timer_lateness_s': bare, 'ratio_p99': ratio}
+
+
+def run_lateness(quick=False):
+    """
+    Run the lateness section; return a JSON-able record.
+
+    Parameters
+    ----------
+    quick : bool
+        Shorter streams (0.5 s instead of 2 s).
+
+    Returns
+    -------
+    dict
+        ``cases`` (rate x load), ``targets``, ``rows``, ``summary``, ``environment``.
+
+    """
+    horizon = 0.5 if quick else 2.0
+    domain = _domain_id()
+    env = _env(domain)
+    names = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')
+    saved = {key: os.environ.get(key) for key in names}
+    os.environ.update({'ROS_DOMAIN_ID': domain, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'})
+    logs = tempfile.TemporaryDirectory(prefix='qeelgs_bench_lateness_')
+    node_log = open(os.path.join(logs.name, 'node.log'), 'wb')
+    node = _start(_node_command() + ['-p', 'joints:=[u]'], env, node_log)
+
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
+    context = Context()
+    rclpy.init(args=[], context=context, signal_handler_options=SignalHandlerOptions.NO)
+    client = None
+    cases = []
+    try:
+        client = _Client(f'qeelgs_bench_lateness_{os.getpid()}', context=context)
+        client.service(f'{NODE}/{SERVICE}')
+        for rate in LATENESS_RATES:
+            for load in (0, LATENESS_LOAD):
+                cases.append(_lateness_case(client, 1.0 / rate, horizon, load, env))
+    finally:
+        if client is not None:
+            client.close()
+        rclpy.try_shutdown(context=context)
+        code = _stop(node)
+        node_log.close()
+        logs.cleanup()
+        for key, value in saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+    rows, targets = [], []
+    for case in cases:
+        label = f"{case['rate_hz']:g} Hz, {case['clients']} query clients"
+        for source in ('node', 'bare_timer'):
+            figures = case[f'{source}_lateness_s']
+            rows.append({'measure': f'{label}, {source.replace("_", " ")}',
+                         'p50_ms': figures.get('p50', float('nan')) * 1e3,
+                         'p99_ms': figures.get('p99', float('nan')) * 1e3,
+                         'max_ms': figures.get('max', float('nan')) * 1e3,
+                         'skipped': figures['skipped']})
+        targets.append(common.target(
+            f"lateness_p99_ratio_{case['rate_hz']:g}hz_{case['clients']}clients",
+            f'p99 command lateness, node / bare rclpy timer ({label})', case['ratio_p99'],
+            TARGET_LATENESS_RATIO, 'ratio', basis=f'one stream of {horizon:g} s each, at once'))
+    summary = '; '.join(
+        f"{c['rate_hz']:g} Hz, {c['clients']} clients: p99 lateness "
+        f"{c['node_lateness_s'].get('p99', float('nan')) * 1e3:.3f} ms (node, "
+        f"{c['node_lateness_s']['skipped']} skipped) vs "
+        f"{c['bare_timer_lateness_s'].get('p99', float('nan')) * 1e3:.3f} ms (timer), "
+        f"ratio {c['ratio_p99']:.2f}" for c in cases) + f' (target <= {TARGET_LATENESS_RATIO})'
+    return {'summary': summary, 'targets': targets, 'rows': rows, 'cases': cases,
+            'exit_code': code, 'ros_domain_id': domain, 'environment': common.environment()}
+
+
 def main(argv=None):
     """Command line: the benchmark, or one of its helper processes."""
     argv = sys.argv[1:] if argv is None else argv
@@ -447,13 +659,15 @@ def main(argv=None):
         return serve_bare()
     if argv[:1] == ['--load-client']:
         return load_client(argv[1], float(argv[argv.index('--duration') + 1]))
+    if argv[:1] == ['--bare-timer']:
+        return serve_timer(float(argv[1]), int(argv[2]))
     quick = '--quick' in argv
-    record = run(quick=quick)
+    record = run_lateness(quick=quick) if '--lateness' in argv else run(quick=quick)
     print(record['summary'])
     for row in record['rows']:
         print('  ' + ', '.join(f'{k} {v:.4g}' if isinstance(v, float) else f'{k} {v}'
                                for k, v in row.items()))
-    coretype = record['openblas_coretype']
+    coretype = record.get('openblas_coretype')
     print(f'OPENBLAS_CORETYPE={coretype}' if coretype else 'OPENBLAS_CORETYPE not set')
     return 0
 
