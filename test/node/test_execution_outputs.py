@@ -61,6 +61,8 @@ def joint_trajectory_controller_accepts(msg, joints):
     """Check a trajectory as joint_trajectory_controller does before taking it."""
     if list(msg.joint_names) != joints or not msg.points:
         return False
+    if any(len(p.effort) for p in msg.points):
+        return False  # "Trajectories with effort fields are currently not supported"
     times = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in msg.points]
     return all(later > earlier for earlier, later in zip(times, times[1:]))
 
