@@ -27,11 +27,6 @@ DEFAULT_TIMEOUT = 5.0
 STATUS_NAME = 'qeelgs: model'
 
 
-def _node_name(text):
-    text = text.strip().rstrip('/')
-    return text if text.startswith('/') else '/' + text
-
-
 def _status_word(status):
     from action_msgs.msg import GoalStatus
     words = {GoalStatus.STATUS_SUCCEEDED: 'succeeded', GoalStatus.STATUS_CANCELED: 'canceled',
@@ -79,7 +74,7 @@ def _steps_of(session, node, args, timeout):
 def _run_goal(kind, action_type, goal, args, total, unit, advance):
     """Send ``goal``, follow it with a progress bar, cancel it on Ctrl-C; return the exit code."""
     from rclpy.action import ActionClient
-    node = _node_name(args.node)
+    node = options.node_name(args.node)
     name = f'{node}/{"execute_plan" if kind == "execute" else "validate"}'
     with RosSession(f'qeelgs_{kind}') as session:
         if callable(total):
@@ -178,7 +173,7 @@ def diagnostics(args):
     import threading
 
     from diagnostic_msgs.msg import DiagnosticArray
-    node = _node_name(args.node)
+    node = options.node_name(args.node)
     found = []
     arrived = threading.Event()
 
@@ -215,11 +210,8 @@ def register(kinds, parent):
     }
     for kind, (handler, text) in helps.items():
         sub = kinds.add_parser(kind, parents=[parent], help=text, description=text)
-        sub.add_argument('--node', default='/qeelgs',
-                         help='fully qualified name of the node (default: /qeelgs)')
-        sub.add_argument('--timeout', type=options.number, default=DEFAULT_TIMEOUT,
-                         metavar='S', help='wait for the action server (diagnostics: for the '
-                                           f'status) [s] (default: {DEFAULT_TIMEOUT:g})')
+        options.add_node(sub, DEFAULT_TIMEOUT, 'the status' if kind == 'diagnostics'
+                         else 'the action server')
         sub.add_argument('--json', action='store_true', help='print one JSON object')
         if kind in ('execute', 'validate'):
             options.add_target(sub, required=False)

@@ -69,3 +69,17 @@ def add_csv(parser):
     parser.add_argument('--csv', metavar='FILE',
                         help='also write the sequence as CSV; - writes it to standard output '
                              '(the summary then goes to standard error)')
+
+
+def node_name(text):
+    """Return a fully qualified node name: ``qeelgs`` -> ``/qeelgs``."""
+    text = text.strip().rstrip('/')
+    return text if text.startswith('/') else '/' + text
+
+
+def add_node(parser, default_timeout, waits_for):
+    """``--node NAME`` and ``--timeout S`` of a ``qeelgs query`` subcommand."""
+    parser.add_argument('--node', default='/qeelgs',
+                        help='fully qualified name of the node (default: /qeelgs)')
+    parser.add_argument('--timeout', type=number, default=default_timeout, metavar='S',
+                        help=f'wait for {waits_for} [s] (default: {default_timeout:g})')

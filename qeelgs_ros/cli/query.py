@@ -19,6 +19,7 @@ without ROS.
 import sys
 
 from . import actions, options
+from .options import node_name
 from .output import emit, write_csv
 from .session import QueryTimeout, RosSession
 
@@ -51,12 +52,6 @@ def build_request(kind, args, request_type):
         request.mode = args.mode or ''
         request.publish = bool(args.publish)
     return request
-
-
-def node_name(text):
-    """Return a fully qualified node name: ``qeelgs`` -> ``/qeelgs``."""
-    text = text.strip().rstrip('/')
-    return text if text.startswith('/') else '/' + text
 
 
 def call_service(srv_type, name, request, timeout):
@@ -117,11 +112,7 @@ def register(subparsers, parent):
     }
     for kind, (_, _, help_text) in SERVICES.items():
         sub = kinds.add_parser(kind, parents=[parent], help=help_text, description=help_text)
-        sub.add_argument('--node', default='/qeelgs',
-                         help='fully qualified name of the node (default: /qeelgs)')
-        sub.add_argument('--timeout', type=options.number, default=DEFAULT_TIMEOUT,
-                         metavar='S', help='wait for the service and its answer [s] '
-                                           f'(default: {DEFAULT_TIMEOUT:g})')
+        options.add_node(sub, DEFAULT_TIMEOUT, 'the service and its answer')
         for add in adders[kind]:
             add(sub)
         options.add_query(sub)

@@ -20,18 +20,18 @@ def tidy_record(record):
     """
     Drop the sampled-data keys whose value is None and an empty ``reason``; return it.
 
-    When sampled-data figures were dropped, ``reason`` says which and why (no
-    sample time, or a horizon that is not a multiple of it), after any reason
-    already there.
+    When sampled-data figures were dropped from an answer that has no reason
+    of its own, ``reason`` says which and why (no sample time, or a horizon
+    that is not a multiple of it); an infeasible answer keeps its reason, which
+    also explains the missing figures.
     """
     absent = [key for key in SAMPLED_KEYS if key in record and record[key] is None]
     for key in absent:
         del record[key]
-    if absent:
-        horizon = record.get('horizon')
-        why = (f'{SAMPLED_REASON} ({", ".join(absent)}): no sample time is configured or given, '
-               f'or the horizon {horizon!r} is not an integer multiple of it')
-        record['reason'] = f"{record['reason']}; {why}" if record.get('reason') else why
+    if absent and not record.get('reason'):
+        record['reason'] = (f'{SAMPLED_REASON} ({", ".join(absent)}): no sample time is '
+                            'configured or given, or the horizon '
+                            f'{record.get("horizon")!r} is not an integer multiple of it')
     if not record.get('reason'):
         record.pop('reason', None)
     return record
