@@ -447,8 +447,10 @@ def run(quick=False):
 # publishes the same Float64MultiArray at the same rate in the same time window, idle and
 # with 8 query client processes calling ~/compute_min_energy back to back.  The lateness of
 # command k is its DDS source timestamp minus its due time: the node's planned start (the
-# header.stamp of its ~/joint_trajectory, so the node runs with `joints` set) plus k dt; the
-# timer's start (printed by its process) plus k dt.  Skipped steps come from the result.
+# header.stamp of its ~/joint_trajectory, so the node runs with `joints` set) plus k dt, k
+# found from the command's value (the plan's rows are distinct; the feedback can drop
+# messages at 1 kHz); the timer's start (printed by its process) plus k dt.  Skipped steps
+# come from the result.
 
 #: Target: p99 lateness of the node's stream at most this many times the bare timer's.
 TARGET_LATENESS_RATIO = 1.2
@@ -509,13 +511,19 @@ def _lateness_case(client, dt, horizon, load, env):
     from std_msgs.msg import Float64MultiArray
     from trajectory_msgs.msg import JointTrajectory
 
+    from qeelgs_ros.engine import Solver
+    from qeelgs_ros.params import load_model
+
     steps = int(round(horizon / dt))
+    plan = Solver(load_model(PARAMS)).plan(p1=0.9, p0=0.7, horizon=horizon, sample_time=dt)
+    step_of = {float(row[0]): k for k, row in enumerate(plan.u)}
     qos = QoSProfile(depth=10000, reliability=ReliabilityPolicy.RELIABLE)
-    node_stamps, timer_stamps, feedback, plans = [], [], [], []
+    node_stamps, timer_stamps, plans = [], [], []
     subscriptions = [
         client.node.create_subscription(
             Float64MultiArray, f'{NODE}/control_command',
-            lambda msg, info: node_stamps.append(info['source_timestamp']), qos),
+            lambda msg, info: node_stamps.append((msg.data[0], info['source_timestamp'])),
+            qos),
         client.node.create_subscription(
             Float64MultiArray, BARE_TIMER_TOPIC,
             lambda msg, info: timer_stamps.append(info['source_timestamp']), qos),
@@ -544,9 +552,7 @@ def _lateness_case(client, dt, horizon, load, env):
         goal = ExecutePlan.Goal(p1=0.9, p0=0.7, horizon=horizon, sample_time=dt)
         timer.stdin.write('go\n')
         timer.stdin.flush()
-        handle = _wait(_wait(client.executor.create_task(
-            action.send_goal_async, goal,
-            feedback_callback=lambda msg: feedback.append(msg.feedback.step))))
+        handle = _wait(_wait(client.executor.create_task(action.send_goal_async, goal)))
         timer_start = json.loads(timer.stdout.readline())['start_ns']
         result = _wait(_wait(client.executor.create_task(handle.get_result_async)),
                        horizon + TIMEOUT).result
@@ -554,8 +560,6 @@ def _lateness_case(client, dt, horizon, load, env):
         deadline = time.monotonic() + 3.0
         while (len(node_stamps) < result.steps_published or len(timer_stamps) < steps
                or not plans) and time.monotonic() < deadline:
-            time.sleep(0.01)
-        while len(feedback) < result.steps_published and time.monotonic() < deadline:
             time.sleep(0.01)
     finally:
         action.destroy()
@@ -567,8 +571,8 @@ def _lateness_case(client, dt, horizon, load, env):
             process.wait()
     start = plans[-1].header.stamp.sec * 10 ** 9 + plans[-1].header.stamp.nanosec
     dt_ns = int(round(dt * 1e9))
-    node_late = [(stamp - start - k * dt_ns) * 1e-9
-                 for k, stamp in zip(feedback, node_stamps[:result.steps_published])]
+    node_late = [(stamp - start - step_of[value] * dt_ns) * 1e-9
+                 for value, stamp in node_stamps if value in step_of]
     timer_late = [(stamp - timer_start - (k + 1) * dt_ns) * 1e-9
                   for k, stamp in enumerate(timer_stamps[:steps])]
     node = _lateness_figures(node_late, result.steps_skipped, steps)
