@@ -6,7 +6,7 @@ diffed: sampled-data keys without a value (no sample time configured) and an
 empty ``reason`` are left out.
 """
 
-__all__ = ['REASON_KEYS', 'SAMPLED_KEYS', 'tidy_record']
+__all__ = ['REASON_KEYS', 'SAMPLED_KEYS', 'SAMPLED_REASON', 'sampled_note', 'tidy_record']
 
 #: Record keys left out when their value is None (no sample time).
 SAMPLED_KEYS = ('sample_time', 'steps', 'e_min_zoh', 'e_min_discrete', 'r2_zoh', 'r2_discrete',
@@ -15,12 +15,33 @@ SAMPLED_KEYS = ('sample_time', 'steps', 'e_min_zoh', 'e_min_discrete', 'r2_zoh',
 REASON_KEYS = ('reason', 'sampled_reason')
 
 
+#: Start of the ``reason`` given when sampled-data figures are absent.
+SAMPLED_REASON = 'sampled-data figures absent'
+
+
 def tidy_record(record):
-    """Drop the sampled-data keys whose value is None and empty reasons; return it."""
-    for key in SAMPLED_KEYS:
-        if key in record and record[key] is None:
-            del record[key]
+    """
+    Drop the sampled-data keys whose value is None and empty reasons; return it.
+
+    When sampled-data figures were dropped from an answer that has no reason
+    of its own, ``reason`` says which and why (the engine's ``sampled_reason``,
+    or: no sample time, or a horizon that is not a multiple of it); an
+    infeasible answer keeps its reason, which also explains the missing figures.
+    """
+    absent = [key for key in SAMPLED_KEYS if key in record and record[key] is None]
+    for key in absent:
+        del record[key]
+    if absent and not record.get('reason'):
+        why = record.get('sampled_reason') or (
+            'no sample time is configured or given, or the horizon '
+            f'{record.get("horizon")!r} is not an integer multiple of it')
+        record['reason'] = f'{SAMPLED_REASON} ({", ".join(absent)}): {why}'
     for key in REASON_KEYS:
         if key in record and not record[key]:
             del record[key]
     return record
+
+
+def sampled_note(record):
+    """Return whether ``record``'s reason is only the note on absent sampled-data figures."""
+    return str(record.get('reason', '')).startswith(SAMPLED_REASON)

@@ -35,7 +35,9 @@ from rclpy.action import ActionServer
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import qos_profile_system_default
 from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
 
 from .diagnostics import DiagnosticsCallbacks
 from .execute import ExecuteCallbacks
@@ -119,6 +121,11 @@ class QeelgsNode(ParameterCallbacks, QueryCallbacks, GoalCheckCallbacks, Execute
             ControlTrajectory, '~/control_trajectory', _LATCHED)
         self._command_pub = self.create_publisher(Float64MultiArray, '~/control_command', 10)
         self._diagnostics_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        # ros2_control: plans as JointTrajectory when `joints` is set; the execution
+        # parameters (final command, deadlines, limits, joints) are the stream's own.
+        self._joint_trajectory_pub = self.create_publisher(
+            JointTrajectory, '~/joint_trajectory', qos_profile_system_default)
+        self.declare_execution_parameters()
 
         self._query_services = [
             self.create_service(srv_type, f'~/{name}', getattr(self, f'{name}_callback'),
