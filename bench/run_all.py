@@ -122,7 +122,8 @@ def run_section(name, quick, figures):
     meter = common.LoadMeter().start()
     record = {'name': name, 'title': title, 'quick': quick, 'command': _command(name, quick)}
     try:
-        if name == 'node':
+        module_name, _, function_name = module_name.partition(':')
+        if name in ('node', 'lateness'):
             reason = _ros_missing()
             if reason:
                 record.update(status='skipped', environment=common.environment(), reason=reason)
@@ -141,7 +142,7 @@ def run_section(name, quick, figures):
                 kwargs['figures'] = figures
         except (TypeError, ValueError):
             pass
-        result = module.run(**kwargs)
+        result = getattr(module, function_name or 'run')(**kwargs)
         if own:
             record.update(result)
             record['status'] = 'ok'

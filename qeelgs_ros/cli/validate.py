@@ -22,7 +22,7 @@ from tqdm import tqdm
 from . import options
 from .output import json_safe
 from ..engine import Solver
-from ..params.config import load_model
+from ..params import load_model
 from ..validation import (CHECKS, DEFAULT_PATHS, FAILED, INCONCLUSIVE, PASSED, run_validation,
                           SE_MULTIPLE)
 

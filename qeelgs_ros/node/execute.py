@@ -234,7 +234,8 @@ class ExecuteCallbacks:
             except ParameterException as error:
                 raise ModelError(spec.name, f'expected a {spec.kind} ({error})') from None
         self._stream_stats = _StreamStats()
-        self.execution_settings(self._solver.model.input_dim)
+        if self._solver is not None:  # else checked when configured (lifecycle)
+            self.execution_settings(self._solver.model.input_dim)
         self.add_on_set_parameters_callback(self.execution_parameters_callback)
 
     def _execution_values(self, overrides=()):
@@ -256,6 +257,8 @@ class ExecuteCallbacks:
             return SetParametersResult(successful=True)
         staged = getattr(self, '_staged', None)
         solver = staged.solver if staged is not None else self._solver
+        if solver is None:
+            return SetParametersResult(successful=True)  # checked when configured
         try:
             execution_settings(self._execution_values(parameters), solver.model.input_dim)
         except ModelError as error:

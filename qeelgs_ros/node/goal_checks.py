@@ -53,7 +53,7 @@ def check_plan_goal(solver, kwargs, max_plan_steps):
 def check_validate_goal(solver, goal, default_paths):
     """Raise :class:`ModelError` when ``validate_quick`` would refuse the goal."""
     # Imported on first use, as in the action itself (scipy.stats takes a while).
-    from ..validation.checks import MAX_PATHS, prepare
+    from ..validation import MAX_PATHS, prepare
     paths = goal.paths or default_paths
     if not 1 <= paths <= MAX_PATHS:
         raise ModelError('paths', f'must be an integer in [1, {MAX_PATHS}], got {paths!r}')

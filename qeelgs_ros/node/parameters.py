@@ -18,7 +18,7 @@ from rclpy.parameter import Parameter
 
 from ..engine import ModelError, solver_for
 from ..params.model_parameters import model_from_parameters
-from ..params.table import MODEL_PARAMETERS, NODE_PARAMETERS
+from ..params.table import EXECUTION_PARAMETERS, MODEL_PARAMETERS, NODE_PARAMETERS
 
 __all__ = ['INITIAL_STATE_PARAMETERS', 'ParameterCallbacks', 'descriptor', 'model_value',
            'normalized']
@@ -205,6 +205,8 @@ class ParameterCallbacks:
     def configure_solver(self):
         """Build the warmed solver of the current parameters and serve it (or raise)."""
         model = self.model_from_declared()
+        if self.has_parameter(EXECUTION_PARAMETERS[0].name):
+            self.execution_settings(model.input_dim)  # joints, max_command must fit the model
         solver = solver_for(model)
         with self._lock:
             self._configured, self._solver = model, solver

@@ -45,7 +45,7 @@ class ValidateCallbacks:
             return run.stop_reason is not None
 
         # Imported on first use: the checks need scipy.stats, which takes a while to import.
-        from ..validation.checks import Stopped, validate_quick
+        from ..validation import Stopped, validate_quick
         try:
             outcome = validate_quick(
                 solver, **conversions.probability_request_kwargs(goal),

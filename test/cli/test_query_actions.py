@@ -24,7 +24,7 @@ import pytest
 from qeelgs_ros.cli.main import main
 from qeelgs_ros.engine import Solver
 from qeelgs_ros.params import load_model
-from qeelgs_ros.validation.checks import validate_quick
+from qeelgs_ros.validation import validate_quick
 from support.ros_harness import PLANAR, ros_env, STARTUP_TIMEOUT
 
 pytestmark = pytest.mark.ros

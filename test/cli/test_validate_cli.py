@@ -13,7 +13,7 @@ import pytest
 from qeelgs_ros.cli.main import main
 from qeelgs_ros.cli.validate import EXIT_CODES, format_report
 from qeelgs_ros.engine import Solver
-from qeelgs_ros.params.config import load_model
+from qeelgs_ros.params import load_model
 from qeelgs_ros.validation import check_halfspace, prepare, run_validation, ValidationReport
 from support.paths import ROOT
 

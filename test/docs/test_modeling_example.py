@@ -17,7 +17,7 @@ import shlex
 import numpy as np
 import pytest
 from qeelgs_ros.cli.main import main
-from qeelgs_ros.params.config import load_model
+from qeelgs_ros.params import load_model
 import scipy.integrate
 import scipy.linalg
 from scipy.special import ndtr, ndtri

@@ -142,7 +142,7 @@ def test_missing_keys_lists_only_what_the_interface_lacks():
 def test_node_validate_defaults_are_the_engine_ones():
     from qeelgs_ros.node import parameters
     from qeelgs_ros.params.table import spec_of
-    from qeelgs_ros.validation import checks as validation
+    from qeelgs_ros import validation
     descriptor = parameters.descriptor(spec_of('validate_paths'))
     assert spec_of('validate_paths').default == validation.DEFAULT_PATHS
     assert descriptor.integer_range[0].from_value == 1

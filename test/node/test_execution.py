@@ -18,7 +18,7 @@ from qeelgs_ros.engine import Solver
 from qeelgs_ros.params import load_model
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
-from support.ros_harness import Collector, DRONE, NodeProcess, RosClient, TIMEOUT
+from support.ros_harness import Collector, DRONE, NodeProcess, RosClient, TIMEOUT, wait_future
 
 pytestmark = pytest.mark.ros
 
@@ -97,11 +97,11 @@ def test_preemption_ends_the_old_plan_with_a_zero_before_the_new_one(client, com
 
 
 def test_a_goal_refused_before_streaming_sends_nothing(client, commands):
-    handle = client.send_goal(ExecutePlan, 'execute_plan', ExecutePlan.Goal(p1=1.5))
-    response = client.result(handle)
-    assert response.status == GoalStatus.STATUS_ABORTED and 'p1' in response.result.message
-    assert response.result.final_command == ''
-    time.sleep(0.3)
+    action = client.action(ExecutePlan, 'execute_plan')
+    assert action.wait_for_server(timeout_sec=60.0)
+    handle = wait_future(action.send_goal_async(ExecutePlan.Goal(p1=1.5)), 60.0)
+    assert not handle.accepted  # refused at goal time: no plan, no final command
+    assert not commands.wait_count(1, timeout=1.0)
     assert commands.snapshot() == []
 
 
@@ -132,8 +132,6 @@ def test_hold_repeats_the_last_command_and_none_sends_nothing(client, commands, 
 
 # rclpy's own signal handlers shut the context down before `main` can stop the goals, so
 # the final command cannot be published; `main` must stop the plans first.
-@pytest.mark.xfail(strict=True, reason='needs qeelgs_node to stop plans before the context '
-                                       'shuts down on SIGINT/SIGTERM')
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
 def test_a_signal_mid_plan_ends_with_one_zero_command(ros, tmp_path, sig):
     params = tmp_path / 'any_name.yaml'

@@ -17,7 +17,7 @@ from qeelgs_interfaces.msg import ControlTrajectory
 from qeelgs_interfaces.srv import ComputeMinEnergy, PlanTrajectory
 from qeelgs_ros.engine import Solver
 from qeelgs_ros.params import load_model
-from qeelgs_ros.validation.checks import validate_quick
+from qeelgs_ros.validation import validate_quick
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
 from support.ros_harness import Collector, DRONE, NodeProcess, RosClient, TIMEOUT, wait_future

@@ -120,7 +120,7 @@ def test_both_packages_come_from_the_workspace(workspace):
 def test_installed_node_answers_a_service_call(workspace, ros):
     from qeelgs_interfaces.srv import ComputeMinEnergy
     from qeelgs_ros.engine import Solver
-    from qeelgs_ros.params.config import load_model
+    from qeelgs_ros.params import load_model
     from support.ros_harness import LOG_ALARMS, RosClient, ros_env, TIMEOUT
 
     prefix = os.path.join(WORKSPACE, 'install', 'qeelgs_ros')

@@ -4,9 +4,9 @@ import os
 
 import pytest
 
+from qeelgs_ros import validation
 from qeelgs_ros.engine.model import MAX_STATE_DIM, MAX_STEPS
 from qeelgs_ros.params import table
-from qeelgs_ros.validation import checks as validation
 from support.paths import ROOT
 
 

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 from qeelgs_interfaces.msg import StateEstimate
 from qeelgs_interfaces.srv import ComputeMinEnergy, ComputeProbability, ComputeSnr
-from qeelgs_ros.params.config import load_model
+from qeelgs_ros.params import load_model
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from support import fuzz
 from support.ros_harness import DRONE

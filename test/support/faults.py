@@ -404,7 +404,7 @@ def expect_set(state, changes):
     ``model_from_parameters`` and ``solver_for`` (which warms the Gramians).
     """
     from qeelgs_ros.engine import ModelError, solver_for
-    from qeelgs_ros.params.config import model_from_parameters
+    from qeelgs_ros.params import model_from_parameters
     specs = model_specs()
     if any(change.rclpy for change in changes):
         return Outcome(False, rclpy=True), state
@@ -429,7 +429,7 @@ def expect_set(state, changes):
 
 def model_of(state):
     """Return the engine's model of a :class:`State`."""
-    from qeelgs_ros.params.config import model_from_parameters
+    from qeelgs_ros.params import model_from_parameters
     return model_from_parameters(state.model)
 
 

@@ -740,7 +740,7 @@ def run(args):
     domain = os.environ['ROS_DOMAIN_ID']
     from support.ros_harness import DRONE, NodeProcess, RosClient
     from qeelgs_interfaces.msg import StateEstimate
-    from qeelgs_ros.params.config import load_model
+    from qeelgs_ros.params import load_model
     from rclpy.qos import QoSProfile, ReliabilityPolicy
 
     config = args.config or DRONE

@@ -79,7 +79,7 @@ INVALID_UPDATE = {'system.Sigma': [0.25, 0.0, 0.0, -0.25]}
 def models():
     """Return the flat parameters and the models of A (the drone file) and B."""
     from support.ros_harness import DRONE
-    from qeelgs_ros.params.config import load_parameter_file, model_from_parameters
+    from qeelgs_ros.params import load_parameter_file, model_from_parameters
     a = dict(load_parameter_file(DRONE))
     b = dict(a, **B_CHANGES)
     return a, b, model_from_parameters(a), model_from_parameters(b)
@@ -448,34 +448,43 @@ class Diagnostics:
         return None
 
 
-def analyze_stream(commands, feedback, plan, published, dt):
+def analyze_stream(commands, feedback, plan, published, dt, final=0):
     """
     Return the stream's figures: counts, gaps in the indices, wrong rows, receive-time gaps.
 
-    ``commands`` are (receive time, row) in arrival order; row i must be the plan's row i.
+    ``commands`` are (receive time, row) in arrival order: the ``published`` plan
+    rows, in the order of their steps (the steps of ``feedback``; late steps are
+    skipped, never sent), then ``final`` final commands (the end-of-plan command).
     """
     import numpy as np
     rows = np.asarray(plan.u, dtype=float)
+    steps = [step for _, step, _ in feedback]
+    step_of = sorted(steps) if len(steps) == published else list(range(published))
     wrong_rows = []
     for position, (_, row) in enumerate(commands):
-        if position >= len(rows):
-            wrong_rows.append(position)
+        if position >= published:
+            if position >= published + final:
+                wrong_rows.append(position)
             continue
-        if not all(fuzz.same_number(a, b)[0] for a, b in zip(row, rows[position].tolist())):
+        want = rows[step_of[position]] if step_of[position] < len(rows) else None
+        if want is None or not all(fuzz.same_number(a, b)[0]
+                                   for a, b in zip(row, want.tolist())):
             wrong_rows.append(position)
+    received = len(commands)
+    commands = commands[:published]
     times = [t for t, _ in commands]
     gaps = [b - a for a, b in zip(times, times[1:])]
-    lateness = [t - (times[0] + k * dt) for k, t in enumerate(times)] if times else []
-    steps = [step for _, step, _ in feedback]
-    missing_feedback = sorted(set(range(published)) - set(steps))
+    lateness = ([t - (times[0] + (k - step_of[0]) * dt) for k, t in zip(step_of, times)]
+                if times else [])
+    missing_feedback = published - len(set(steps))
     return {
         'published': published,
-        'received': len(commands),
-        'missing': published - len(commands),
+        'received': received,
+        'missing': published + final - received,
         'wrong_rows': len(wrong_rows),
         'first_wrong_row': wrong_rows[0] if wrong_rows else None,
         'feedback_received': len(steps),
-        'feedback_missing': len(missing_feedback),
+        'feedback_missing': missing_feedback,
         'feedback_in_order': steps == sorted(steps) and len(set(steps)) == len(steps),
         'feedback_times_exact': all(abs(t - k * dt) <= 1e-12 * max(1.0, k * dt)
                                     for _, k, t in feedback),
@@ -545,13 +554,14 @@ def run_load(ros_client, clients, requests, seed, dt, stream_seconds, switch_per
         results['goal_canceled'] = (outcome.status == GoalStatus.STATUS_CANCELED
                                     and len(cancel.goals_canceling) == 1)
         published = outcome.result.steps_published
+        final = 1 if outcome.result.final_command else 0
         deadline = time.monotonic() + timeout
-        while len(stream.snapshot()) < published and time.monotonic() < deadline:
+        while len(stream.snapshot()) < published + final and time.monotonic() < deadline:
             time.sleep(0.05)
         time.sleep(0.2)  # nothing more may come
         stream.feedback.wait_count(published, 1.0)
         results['stream'] = analyze_stream(stream.snapshot(), stream.feedback.snapshot(), plan,
-                                           published, dt)
+                                           published, dt, final)
         # Back to A: the node ends on the file's model.
         if switcher.current != 0:
             switcher.set_atomically(params_a)

@@ -4,7 +4,7 @@ import math
 
 import pytest
 from qeelgs_ros.engine import Model, Solver
-from qeelgs_ros.params.config import load_model
+from qeelgs_ros.params import load_model
 from qeelgs_ros.validation import prepare
 from qeelgs_ros.validation.halfspace import check_halfspace
 from qeelgs_ros.validation.outcome import MIN_EVENTS

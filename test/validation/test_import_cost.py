@@ -28,7 +28,6 @@ def _loaded_after(statement):
 @pytest.mark.parametrize('statement', [
     'import qeelgs_ros.validation',
     'from qeelgs_ros.validation import CHECKS, DEFAULT_PATHS, MAX_PATHS, Stopped, validate_quick',
-    'from qeelgs_ros.validation.checks import DEFAULT_PATHS, MAX_PATHS, Stopped, validate_quick',
     'import qeelgs_ros.simulation',
 ])
 def test_package_import_loads_no_slow_module(statement):
