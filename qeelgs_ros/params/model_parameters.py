@@ -17,6 +17,11 @@ __all__ = ['check_plan_steps', 'model_from_parameters', 'parameters_from_model',
            'plan_step_limit']
 
 
+#: What a parameter of each kind holds, for messages.
+_KIND_WORDS = {'int': 'integer', 'double': 'number', 'double_array': 'list of numbers',
+               'string': 'string', 'bool': 'boolean'}
+
+
 def _absent(value):
     return value is None or (isinstance(value, (list, tuple)) and len(value) == 0)
 
@@ -31,11 +36,16 @@ def model_from_parameters(params: Mapping[str, Any]) -> Model:
     Raises
     ------
     ModelError
-        ``<name>: is required`` for a missing required parameter, or the
-        engine's reason for an invalid one.
+        ``<name>: is required`` for a missing required parameter, ``<name>:
+        expected a ..., got a mapping`` for nested keys under a value's name,
+        or the engine's reason for an invalid one.
 
     """
     for spec in MODEL_PARAMETERS:
+        nested = sorted(key for key in params if str(key).startswith(spec.name + '.'))
+        if nested and spec.name not in params:  # a mapping where a value belongs
+            raise ModelError(spec.name, f'expected a {_KIND_WORDS[spec.kind]}, got a mapping '
+                                        f'({nested[0]})')
         if spec.required and _absent(params.get(spec.name)):
             raise ModelError(spec.name, 'is required')
     state_dim = params.get('system.state_dim') or None

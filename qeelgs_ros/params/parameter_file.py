@@ -17,28 +17,64 @@ names (``system.A``).  :func:`load_parameter_file` is the reader of the
 command line and of the tests; the node's rclpy gets the same values
 (:func:`rcl_compatible_copy` only rewrites lists mixing integers and doubles,
 which rcl refuses).
+
+The one loader, :class:`RclLoader`, is PyYAML's libyaml-accelerated
+``CSafeLoader`` (about five times faster than the pure-Python loader, which is
+used only when PyYAML was built without libyaml: :data:`USES_LIBYAML`).
+Before parsing, :func:`read_document` refuses with one line naming the file:
+a missing file or a directory, a file larger than :data:`MAX_FILE_BYTES`
+(checked with ``os.stat`` before reading), text that is not UTF-8 or holds a
+NUL byte (binary content), an empty document, and collections nested deeper
+than :data:`MAX_DEPTH` (the loaders recurse once per level).
 """
 
 import os
 import re
+import stat
 
+import numpy as np
 import yaml
 
 from .model_parameters import model_from_parameters
 from ..engine.model import ModelError
 
-__all__ = ['RclLoader', 'flatten', 'has_mixed_lists', 'load_model', 'load_parameter_file',
-           'node_sections', 'rcl_compatible_copy', 'read_document', 'uniform_lists']
+__all__ = ['MAX_DEPTH', 'MAX_FILE_BYTES', 'RclLoader', 'USES_LIBYAML', 'check_parameter_file',
+           'flatten', 'has_mixed_lists', 'load_model', 'load_parameter_file', 'node_sections',
+           'rcl_compatible_copy', 'rcl_loader', 'read_document', 'uniform_lists']
+
+#: Largest parameter file read [bytes] (64 MiB: a dense n = 1000 model takes about 40 MB).
+MAX_FILE_BYTES = 64 * 1024 * 1024
+
+#: Deepest nesting of mappings and sequences accepted (a parameter file needs about 6).
+MAX_DEPTH = 100
+
+#: Whether :class:`RclLoader` parses with libyaml (PyYAML's C extension).
+USES_LIBYAML = bool(getattr(yaml, '__with_libyaml__', False)) and hasattr(yaml, 'CSafeLoader')
 
 
-class RclLoader(yaml.SafeLoader):
-    """SafeLoader with YAML 1.2 floats: ``1e-3``, ``.5`` and ``1.`` are doubles, as in rcl."""
+#: YAML 1.2 doubles as rcl reads them: ``1e-3``, ``.5``, ``1.``, ``-0.`` (integers stay integers).
+_FLOAT = re.compile(r'^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)(?:[eE][-+]?[0-9]+)?$')
 
 
-RclLoader.add_implicit_resolver(
-    'tag:yaml.org,2002:float',
-    re.compile(r'^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)(?:[eE][-+]?[0-9]+)?$'),
-    list('-+0123456789.'))
+def rcl_loader(base):
+    """Return a subclass of the safe loader ``base`` that reads numbers as rcl does."""
+    loader = type('RclLoader', (base,), {
+        '__doc__': 'Safe loader with YAML 1.2 floats: ``1e-3``, ``.5`` and ``1.`` are doubles, '
+                   'as in rcl.',
+        '__module__': __name__})
+    loader.add_implicit_resolver('tag:yaml.org,2002:float', _FLOAT, list('-+0123456789.'))
+    return loader
+
+
+#: The loader of every parameter file: libyaml's parser when PyYAML has it.
+RclLoader = rcl_loader(yaml.CSafeLoader if USES_LIBYAML else yaml.SafeLoader)
+_DUMPER = yaml.CSafeDumper if USES_LIBYAML else yaml.SafeDumper
+
+_OPENING = np.zeros(256, dtype=np.int8)
+_OPENING[[ord('['), ord('{')]] = 1
+_OPENING[[ord(']'), ord('}')]] = -1
+#: The indentation and block indicators that start a line: each nested block level needs one.
+_LINE_START = re.compile(rb'^[ \t?:-]*', re.MULTILINE)
 
 
 def flatten(tree, prefix=''):
@@ -53,6 +89,90 @@ def flatten(tree, prefix=''):
     return flat
 
 
+def _refuse(path, reason):
+    return ModelError('params', f'{path}: {reason}')
+
+
+def _read_bytes(path):
+    """Return the bytes of ``path`` after the checks that need no reading (exists, kind, size)."""
+    try:
+        info = os.stat(path)
+    except OSError as error:
+        raise ModelError('params', f'cannot read {path}: {error.strerror or error}') from None
+    if stat.S_ISDIR(info.st_mode):
+        raise _refuse(path, 'is a directory, not a parameter file')
+    if info.st_size > MAX_FILE_BYTES:
+        raise _refuse(path, f'{info.st_size} bytes, more than the limit of {MAX_FILE_BYTES} '
+                            f'bytes ({MAX_FILE_BYTES // 2**20} MiB)')
+    try:
+        with open(path, 'rb') as stream:
+            data = stream.read(MAX_FILE_BYTES + 1)
+    except OSError as error:
+        raise ModelError('params', f'cannot read {path}: {error.strerror or error}') from None
+    if len(data) > MAX_FILE_BYTES:  # grew since os.stat, or a device
+        raise _refuse(path, f'more than the limit of {MAX_FILE_BYTES} bytes')
+    return data
+
+
+def _line_of(data, offset):
+    return data.count(b'\n', 0, offset) + 1
+
+
+def _decode(path, data):
+    """Return ``data`` as text; binary content and other encodings are refused."""
+    if data[:2] in (b'\xff\xfe', b'\xfe\xff'):
+        raise _refuse(path, 'is UTF-16 text, not UTF-8; save it as UTF-8')
+    nul = data.find(b'\0')
+    if nul >= 0:
+        raise _refuse(path, f'binary content, not YAML text (a NUL byte at line '
+                            f'{_line_of(data, nul)})')
+    try:
+        return data.decode('utf-8')
+    except UnicodeDecodeError as error:
+        byte, column = data[error.start], error.start - data.rfind(b'\n', 0, error.start)
+        raise _refuse(path, f'not UTF-8 text (byte 0x{byte:02x} at line '
+                            f'{_line_of(data, error.start)}, column {column}); '
+                            'save it as UTF-8') from None
+
+
+def _depth_bound(data):
+    """Return an upper bound on the nesting depth of ``data``, from brackets and line starts."""
+    brackets = 0
+    if data:
+        brackets = int(np.cumsum(_OPENING[np.frombuffer(data, dtype=np.uint8)],
+                                 dtype=np.int64).max())
+    block = max((len(match.group()) for match in _LINE_START.finditer(data)), default=0)
+    return max(brackets, 0) + 2 * block + 2
+
+
+def _check_depth(path, text):
+    """Refuse nesting deeper than :data:`MAX_DEPTH`, from the parser's events (no recursion)."""
+    depth = 0
+    starts = (yaml.SequenceStartEvent, yaml.MappingStartEvent)
+    ends = (yaml.SequenceEndEvent, yaml.MappingEndEvent)
+    events = yaml.parse(text, Loader=RclLoader)
+    try:
+        for event in events:
+            if isinstance(event, starts):
+                depth += 1
+                if depth > MAX_DEPTH:
+                    raise _refuse(path, f'nested deeper than {MAX_DEPTH} levels (line '
+                                        f'{event.start_mark.line + 1})')
+            elif isinstance(event, ends):
+                depth -= 1
+    except yaml.YAMLError as error:
+        if 'nesting depth' not in str(error):  # libyaml's own limit, past ours
+            raise
+        raise _refuse(path, f'nested deeper than {MAX_DEPTH} levels') from None
+
+
+def _syntax_error(path, error):
+    problem = getattr(error, 'problem', None) or str(error).splitlines()[0]
+    mark = getattr(error, 'problem_mark', None)
+    where = '' if mark is None else f' (line {mark.line + 1}, column {mark.column + 1})'
+    return _refuse(path, f'is not valid YAML: {problem}{where}')
+
+
 def read_document(path):
     """
     Return the YAML document of ``path`` (read with :class:`RclLoader`).
@@ -60,16 +180,41 @@ def read_document(path):
     Raises
     ------
     ModelError
-        The file cannot be read or is not YAML (field ``params``).
+        ``params: <path>: <reason>``: the file is missing, a directory, larger
+        than :data:`MAX_FILE_BYTES`, not UTF-8 text, empty, nested deeper than
+        :data:`MAX_DEPTH`, or not YAML.
 
     """
+    data = _read_bytes(path)
+    text = _decode(path, data)
     try:
-        with open(path, encoding='utf-8') as stream:
-            return yaml.load(stream, Loader=RclLoader)
-    except OSError as error:
-        raise ModelError('params', f'cannot read {path}: {error.strerror or error}') from None
+        if _depth_bound(data) > MAX_DEPTH:
+            _check_depth(path, text)
+        document = yaml.load(text, Loader=RclLoader)
     except yaml.YAMLError as error:
-        raise ModelError('params', f'{path} is not valid YAML: {error}'.splitlines()[0]) from None
+        raise _syntax_error(path, error) from None
+    except RecursionError:  # a bound above was too loose: still one line
+        raise _refuse(path, f'nested too deeply to read (more than {MAX_DEPTH} levels)') from None
+    if document is None:
+        raise _refuse(path, 'is empty (no parameters)')
+    return document
+
+
+def check_parameter_file(path):
+    """
+    Check that ``path`` is a readable parameter file whose root maps node names to sections.
+
+    The node calls it on each ``--params-file`` before rcl reads the files, so
+    that it refuses what ``qeelgs --params`` refuses, with the same words.
+
+    Raises
+    ------
+    ModelError
+        As :func:`read_document`, or ``params: <path>: expected a mapping ...``.
+
+    """
+    if not isinstance(read_document(path), dict):
+        raise _refuse(path, 'expected a mapping of node names to ros__parameters')
 
 
 def _rank(key, node_name):
@@ -168,5 +313,5 @@ def rcl_compatible_copy(path, directory, index=0):
         return None
     copy = os.path.join(directory, f'{index}_{os.path.basename(path)}')
     with open(copy, 'w', encoding='utf-8') as stream:
-        yaml.safe_dump(uniform_lists(document), stream)
+        yaml.dump(uniform_lists(document), stream, Dumper=_DUMPER)
     return copy
