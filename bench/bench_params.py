@@ -1,0 +1,161 @@
+"""
+Section: parameter files, the parse and the command line's start-up.
+
+Parse: a dense random plant of n = 200 and 1000 states (``A``, ``Sigma`` n x n,
+``B`` n x 3, row-major lists of 17-digit numbers, ten to a line) written as a
+ROS 2 parameter file, read by :func:`read_document` (libyaml's parser with
+rcl's number rules) and by the same rules on PyYAML's pure-Python loader,
+interleaved in the same run.  Start-up: ``qeelgs energy`` on the n = 2 drone
+file against ``python -c "import numpy, scipy.linalg"``, interleaved
+subprocesses, as a per-repetition ratio.
+"""
+
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+
+import numpy as np
+from qeelgs_ros.params.parameter_file import rcl_loader, read_document, USES_LIBYAML
+import yaml
+
+from . import common
+
+NAME = 'params'
+TITLE = 'Parameter files: parse time and command-line start-up'
+SIZES = (200, 1000)
+INPUTS = 3
+#: Goal of the start-up ratio ``qeelgs energy`` (n = 2) / ``import numpy, scipy.linalg``.
+STARTUP_RATIO = 1.3
+#: Goal of the parse speed-up of the libyaml loader over the pure-Python one.
+PARSE_SPEEDUP = 3.0
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+DRONE = os.path.join(ROOT, 'config', 'drone_altitude.yaml')
+
+
+def _numbers(matrix, indent):
+    """Return a flow list of ``matrix`` row-major, ten numbers to a line."""
+    values = [repr(float(x)) for x in np.asarray(matrix).ravel()]
+    lines = [', '.join(values[start:start + 10]) for start in range(0, len(values), 10)]
+    return '[' + (',\n' + ' ' * indent).join(lines) + ']'
+
+
+def write_plant_file(path, n, seed=0):
+    """Write a parameter file of a random stable plant with ``n`` states to ``path``."""
+    A, B, Sigma = common.stable_system(n, min(INPUTS, n), seed=seed)
+    w = np.zeros(n)
+    w[0] = 1.0
+    with open(path, 'w', encoding='utf-8') as stream:
+        stream.write('qeelgs:\n  ros__parameters:\n    system:\n')
+        stream.write(f'      state_dim: {n}\n')
+        for name, matrix in (('A', A), ('B', B), ('Sigma', Sigma)):
+            stream.write(f'      {name}: {_numbers(matrix, 9)}\n')
+        stream.write(f'    event:\n      w: {_numbers(w, 9)}\n      threshold: 0.0\n')
+        stream.write('    horizon: 1.0\n')
+
+
+def _pure_python_reader():
+    loader = rcl_loader(yaml.SafeLoader)
+
+    def read(path):
+        with open(path, encoding='utf-8') as stream:
+            return yaml.load(stream, Loader=loader)
+    return read
+
+
+def _parse_row(path, n, reps, budget):
+    size = os.path.getsize(path)
+    pure = _pure_python_reader()
+    fast = read_document(path)
+    slow = pure(path)
+    assert fast == slow, 'the two loaders disagree'
+    timing = common.interleaved({'libyaml': lambda: read_document(path),
+                                 'pure_python': lambda: pure(path)},
+                                reps, numbers={'libyaml': 1, 'pure_python': 1},
+                                warmup=False, budget=budget, min_reps=1)
+    return {'n': n, 'bytes': size, 'numbers': n * n * 2 + n * min(INPUTS, n) + n,
+            'time_s': timing, 'speedup': common.ratio(timing['pure_python'], timing['libyaml']),
+            'reps': timing['libyaml']['reps']}
+
+
+def _command():
+    script = shutil.which('qeelgs')
+    return [script] if script else [sys.executable, '-m', 'qeelgs_ros.cli.main']
+
+
+def _run(command):
+    def call():
+        subprocess.run(command, check=True, stdout=subprocess.DEVNULL, cwd=ROOT)
+    return call
+
+
+def _startup(reps):
+    energy = _command() + ['energy', '--params', DRONE, '--p0', '0.7', '--p1', '0.9']
+    imports = [sys.executable, '-c', 'import numpy, scipy.linalg']
+    timing = common.interleaved({'qeelgs_energy': _run(energy), 'imports': _run(imports)},
+                                reps, numbers={'qeelgs_energy': 1, 'imports': 1})
+    return {'time_s': timing, 'ratio': common.ratio(timing['qeelgs_energy'], timing['imports']),
+            'command': ' '.join(['qeelgs'] + energy[len(_command()):])}
+
+
+def run(quick=False, figures=None):
+    """Run the section; return the JSON-able record (``summary``, ``targets``, ``table``)."""
+    env = common.environment()
+    sizes = SIZES[:1] if quick else SIZES
+    reps = 3 if quick else 5
+    rows = []
+    with tempfile.TemporaryDirectory(prefix='qeelgs_bench_params_') as directory:
+        for n in sizes:
+            path = os.path.join(directory, f'plant_{n}.yaml')
+            write_plant_file(path, n, seed=n)
+            rows.append(_parse_row(path, n, reps if n <= 200 else 2, 20.0 if quick else 240.0))
+    startup = _startup(reps)
+    speedups = [row['speedup']['median'] for row in rows]
+    targets = [
+        common.target('parse_speedup', 'pure-Python / libyaml parse time, worst n',
+                      min(speedups), PARSE_SPEEDUP, 'x', sense='>=',
+                      basis='per-repetition ratio, interleaved in the same run'),
+        common.target('startup_ratio', 'qeelgs energy (n = 2) / python -c "import numpy, '
+                      'scipy.linalg"', startup['ratio']['median'], STARTUP_RATIO, 'x',
+                      basis='per-repetition ratio of interleaved subprocesses'),
+    ]
+    table = [[row['n'], row['bytes'], common.fmt_summary(row['time_s']['libyaml']),
+              common.fmt_summary(row['time_s']['pure_python']),
+              common.fmt_ratio(row['speedup'])] for row in rows]
+    parses = ', '.join(f"{common.fmt_time(row['time_s']['libyaml']['median'])} (n = {row['n']})"
+                       for row in rows)
+    summary = f"libyaml parse {parses}; start-up ratio {startup['ratio']['median']:.2f}x"
+    reps_note = common.reps_text([row['reps'] for row in rows], reps) + ' (parse, interleaved)'
+    return {
+        'title': TITLE, 'quick': quick, 'environment': env,
+        'config': {'sizes': list(sizes), 'inputs': INPUTS, 'libyaml': USES_LIBYAML,
+                   'startup_command': startup['command']},
+        'rows': rows, 'startup': startup, 'targets': targets, 'summary': summary,
+        'table': {'headers': ['n', 'bytes', 'libyaml', 'pure Python', 'speed-up'],
+                  'rows': table},
+        'reps_note': reps_note, 'figures': [],
+    }
+
+
+def render(section, docs_dir):
+    """Markdown lines of this section."""
+    startup = section['startup']
+    lines = ['Dense random plants written as parameter files (A and Sigma n x n, B n x 3, '
+             '17-digit numbers), read by the reader of `qeelgs --params` (libyaml) and by '
+             "the same number rules on PyYAML's pure-Python loader, interleaved in one run.",
+             '']
+    lines += common.md_table(section['table']['headers'], section['table']['rows'])
+    lines += ['', f"Start-up: `{startup['command']}` "
+              f"{common.fmt_summary(startup['time_s']['qeelgs_energy'])} against "
+              '`python -c "import numpy, scipy.linalg"` '
+              f"{common.fmt_summary(startup['time_s']['imports'])}: "
+              f"{common.fmt_ratio(startup['ratio'])} (goal <= {STARTUP_RATIO:g}x)."]
+    return lines
+
+
+if __name__ == '__main__':
+    import json
+    record = run(quick='--quick' in sys.argv)
+    print(json.dumps(common.clean({key: record[key] for key in ('summary', 'targets', 'table')}),
+                     indent=1))
