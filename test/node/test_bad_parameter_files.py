@@ -43,29 +43,32 @@ CASES = {
 }
 
 
+def _place(directory, name, content):
+    """Return the path of case ``name`` in ``directory``, written (or made) as it says."""
+    path = directory / f'{name}.yaml'
+    if content == 'directory':
+        path.mkdir()
+    elif content is not None:
+        path.write_bytes(content)
+    return str(path)
+
+
 @pytest.fixture(scope='module')
 def outcomes(tmp_path_factory):
     """Start one node per case at once; return name -> (path, exit code, stderr)."""
     directory = tmp_path_factory.mktemp('bad_params')
-    started = {}
-    for name, (content, _) in CASES.items():
-        path = directory / f'{name}.yaml'
-        if content == 'directory':
-            path.mkdir()
-        elif content is not None:
-            path.write_bytes(content)
-        process = subprocess.Popen(
-            node_command() + ['--ros-args', '--params-file', str(path)],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL,
-            env=ros_env(), cwd=ROOT)
-        started[name] = (str(path), process)
+    paths = {name: _place(directory, name, content) for name, (content, _) in CASES.items()}
+    started = {name: subprocess.Popen(node_command() + ['--ros-args', '--params-file', path],
+                                      stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                      stdin=subprocess.DEVNULL, env=ros_env(), cwd=ROOT)
+               for name, path in paths.items()}
     results = {}
     try:
-        for name, (path, process) in started.items():
+        for name, process in started.items():
             _, stderr = process.communicate(timeout=STARTUP_TIMEOUT)
-            results[name] = (path, process.returncode, stderr.decode('utf-8', 'replace'))
+            results[name] = (paths[name], process.returncode, stderr.decode('utf-8', 'replace'))
     finally:
-        for _, process in started.values():
+        for process in started.values():
             if process.poll() is None:
                 process.kill()
                 process.communicate()
