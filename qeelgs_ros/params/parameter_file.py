@@ -20,7 +20,10 @@ which rcl refuses).
 
 The one loader, :class:`RclLoader`, is PyYAML's libyaml-accelerated
 ``CSafeLoader`` (about five times faster than the pure-Python loader, which is
-used only when PyYAML was built without libyaml: :data:`USES_LIBYAML`).
+used only when PyYAML was built without libyaml: :data:`USES_LIBYAML`).  Long
+flow lists of plain decimal numbers (the matrices) are read without a YAML
+node per number, to the same values and types; anything else in them (``010``,
+``1_000``, ``.inf``) leaves the list to the loader.
 Before parsing, :func:`read_document` refuses with one line naming the file:
 a missing file or a directory, a file larger than :data:`MAX_FILE_BYTES`
 (checked with ``os.stat`` before reading), text that is not UTF-8 or holds a
@@ -30,6 +33,7 @@ than :data:`MAX_DEPTH` (the loaders recurse once per level).
 
 import os
 import re
+import secrets
 import stat
 
 import numpy as np
@@ -75,6 +79,12 @@ _OPENING[[ord('['), ord('{')]] = 1
 _OPENING[[ord(']'), ord('}')]] = -1
 #: The indentation and block indicators that start a line: each nested block level needs one.
 _LINE_START = re.compile(rb'^[ \t?:-]*', re.MULTILINE)
+#: A flow sequence of plain decimal numbers only (no nested brackets, quotes or comments).
+_NUMBER_LIST = re.compile(r'\[([-+0-9.eE, \t\r\n]*)\]')
+_INTEGER = re.compile(r'[-+]?(?:0|[1-9][0-9]*)\Z')
+_DECIMAL = re.compile(r'[-+]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][-+]?[0-9]+)?\Z')
+#: Shorter number lists are left to the loader: the shortcut pays on long matrices.
+_LONG_LIST = 64
 
 
 def flatten(tree, prefix=''):
@@ -173,6 +183,69 @@ def _syntax_error(path, error):
     return _refuse(path, f'is not valid YAML: {problem}{where}')
 
 
+def _number_list(body):
+    """Return the numbers of a flow list's ``body`` as :class:`RclLoader` reads them, or None."""
+    tokens = body.split(',')
+    if len(tokens) < _LONG_LIST:
+        return None
+    values = []
+    for token in tokens:
+        token = token.strip()
+        if _INTEGER.match(token):
+            values.append(int(token))
+        elif _DECIMAL.match(token) and not token.lstrip('+-').isdigit():  # 010 is octal
+            values.append(float(token))
+        else:  # an empty item, 1_000, 0x1f, .inf ...: the loader decides
+            return None
+    return values
+
+
+def _load_with_number_lists(text):
+    """
+    Load ``text``, reading its long lists of plain numbers without a YAML node per number.
+
+    Each long list is replaced by a scalar with a tag unique to this call (its
+    line breaks kept) and constructed from the numbers read above.  Returns
+    None when the shortcut does not apply or a replacement was not used as a
+    value (a list inside a comment or a quoted string): then the plain loader
+    reads the original text.
+    """
+    tag = f'!qeelgs-numbers-{secrets.token_hex(8)}'
+    lists, used = [], set()
+
+    def replace(match):
+        values = _number_list(match.group(1))
+        if values is None:
+            return match.group()
+        lists.append(values)
+        return f'{tag} {len(lists) - 1}' + '\n' * match.group().count('\n')
+
+    shortened = _NUMBER_LIST.sub(replace, text)
+    if not lists:
+        return None
+
+    def construct(loader, node):
+        index = int(loader.construct_scalar(node))
+        used.add(index)
+        return lists[index]
+
+    loader_class = type('NumberListLoader', (RclLoader,), {})
+    loader_class.add_constructor(tag, construct)
+    try:
+        document = yaml.load(shortened, Loader=loader_class)
+    except (yaml.YAMLError, ValueError, IndexError):
+        return None  # the plain loader reports it with the file's own lines
+    return document if len(used) == len(lists) else None
+
+
+def _load(text):
+    """Return the document of ``text`` read by :class:`RclLoader` (long number lists fast)."""
+    document = _load_with_number_lists(text)
+    if document is None:
+        document = yaml.load(text, Loader=RclLoader)
+    return document
+
+
 def read_document(path):
     """
     Return the YAML document of ``path`` (read with :class:`RclLoader`).
@@ -190,7 +263,7 @@ def read_document(path):
     try:
         if _depth_bound(data) > MAX_DEPTH:
             _check_depth(path, text)
-        document = yaml.load(text, Loader=RclLoader)
+        document = _load(text)
     except yaml.YAMLError as error:
         raise _syntax_error(path, error) from None
     except RecursionError:  # a bound above was too loose: still one line

@@ -177,8 +177,7 @@ def test_the_pure_python_loader_reads_the_same_documents():
     for path in sorted(glob.glob(os.path.join(CONFIG, '*.yaml'))) + [ODD_NUMBERS_FILE]:
         with open(path, encoding='utf-8') as stream:
             text = stream.read()
-        fast, slow = yaml.load(text, Loader=parameter_file.RclLoader), yaml.load(
-            text, Loader=fallback)
+        fast, slow = read_document(path), yaml.load(text, Loader=fallback)
         assert fast == slow and repr(fast) == repr(slow), path
 
 
@@ -197,3 +196,50 @@ def test_the_command_prints_no_traceback(tmp_path, name):
     assert done.returncode == 2, done.stderr
     assert done.stderr.startswith(f'qeelgs energy: error: params: {path}: ')
     assert len(done.stderr.splitlines()) == 1 and 'Traceback' not in done.stderr
+
+
+def _long(tokens, count=70):
+    return '[' + ', '.join(tokens[index % len(tokens)] for index in range(count)) + ']'
+
+
+@pytest.mark.parametrize('body', [
+    f"    A: {_long(['0', '1.', '-0', '.5', '1e-3', '+2.5E+1', '7'])}\n",
+    f"    A: {_long(['1', '2', '3'])}\n    B: {_long(['0.25', '-1e300', '1e400'])}\n",
+    f"    A: [{_long(['1', '2.0'])}, {_long(['3', '4'])}]\n",
+    f"    A: {_long(['1', '010', '2'])}\n",  # YAML 1.1 octal: left to the loader
+    f"    A: {_long(['1', '1_000', '0x1f', '.inf'])}\n",
+    f"    A: {_long(['1', '2'])}  # {_long(['3', '4'])}\n",
+    f"    note: \"{_long(['1', '2'])}\"\n    A: {_long(['5', '6'])}\n",
+    f"    note: '{_long(['1', '2'])}'\n",
+    f"    # {_long(['1', '2'])}\n    A: 1\n",
+    f"    A: &a {_long(['1', '2'])}\n    B: *a\n",
+    f"    A: {{x: {_long(['1', '2'])}, y: {_long(['3.5', '4'])}}}\n",
+    '    A: [' + ',\n        '.join(_long(['1.5', '2'], 10)[1:-1] for _ in range(10)) + ']\n',
+])
+def test_long_number_lists_read_as_the_plain_loader_reads_them(tmp_path, body):
+    text = 'qeelgs:\n  ros__parameters:\n' + body
+    path = _write(tmp_path, 'long', text.encode())
+    expected = yaml.load(text, Loader=rcl_loader(yaml.SafeLoader))
+    document = read_document(path)
+    assert document == expected and repr(document) == repr(expected)
+
+
+def test_a_long_list_as_a_key_or_after_a_tag_is_refused_as_the_loader_does(tmp_path):
+    for text in (f"{_long(['1', '2'])}: 1\n", f"a: !!str {_long(['1', '2'])}\n"):
+        path = _write(tmp_path, 'key', text.encode())
+        try:
+            expected = repr(yaml.load(text, Loader=rcl_loader(yaml.SafeLoader)))
+        except yaml.YAMLError:
+            with pytest.raises(ModelError, match='is not valid YAML'):
+                read_document(path)
+        else:
+            assert repr(read_document(path)) == expected
+
+
+def test_a_syntax_error_after_a_long_list_names_its_own_line(tmp_path):
+    text = 'qeelgs:\n  ros__parameters:\n    A: ' + _long(['1', '2'], 200).replace(
+        ', 1, ', ',\n      1, ') + '\n    B: [1\n'
+    path = _write(tmp_path, 'late_error', text.encode())
+    line = text.count('\n') + 1
+    with pytest.raises(ModelError, match=rf'is not valid YAML: .*\(line {line}, '):
+        read_document(path)
