@@ -36,7 +36,6 @@ import re
 import secrets
 import stat
 
-import numpy as np
 import yaml
 
 from .model_parameters import model_from_parameters
@@ -74,11 +73,10 @@ def rcl_loader(base):
 RclLoader = rcl_loader(yaml.CSafeLoader if USES_LIBYAML else yaml.SafeLoader)
 _DUMPER = yaml.CSafeDumper if USES_LIBYAML else yaml.SafeDumper
 
-_OPENING = np.zeros(256, dtype=np.int8)
-_OPENING[[ord('['), ord('{')]] = 1
-_OPENING[[ord(']'), ord('}')]] = -1
+_OPENERS = b'[{'
+_NOT_BRACKETS = bytes(byte for byte in range(256) if byte not in b'[]{}')
 #: The indentation and block indicators that start a line: each nested block level needs one.
-_LINE_START = re.compile(rb'^[ \t?:-]*', re.MULTILINE)
+_LINE_START = re.compile(rb'\n[ \t?:-]*')
 #: A flow sequence of plain decimal numbers only (no nested brackets, quotes or comments).
 _NUMBER_LIST = re.compile(r'\[([-+0-9.eE, \t\r\n]*)\]')
 _INTEGER = re.compile(r'[-+]?(?:0|[1-9][0-9]*)\Z')
@@ -147,12 +145,14 @@ def _decode(path, data):
 
 def _depth_bound(data):
     """Return an upper bound on the nesting depth of ``data``, from brackets and line starts."""
-    brackets = 0
-    if data:
-        brackets = int(np.cumsum(_OPENING[np.frombuffer(data, dtype=np.uint8)],
-                                 dtype=np.int64).max())
-    block = max((len(match.group()) for match in _LINE_START.finditer(data)), default=0)
-    return max(brackets, 0) + 2 * block + 2
+    brackets = depth = 0
+    for byte in data.translate(None, _NOT_BRACKETS):  # the brackets alone: few in a matrix file
+        depth += 1 if byte in _OPENERS else -1
+        brackets = max(brackets, depth)
+        if brackets > MAX_DEPTH:
+            break
+    block = max(map(len, _LINE_START.findall(b'\n' + data)), default=1) - 1
+    return brackets + 2 * block + 2
 
 
 def _check_depth(path, text):
