@@ -113,27 +113,27 @@ def run(quick=False, figures=None):
     startup = _startup(reps)
     speedups = [row['speedup']['median'] for row in rows]
     targets = [
-        common.target('parse_speedup', 'pure-Python / libyaml parse time, worst n',
+        common.target('parse_speedup', 'pure-Python loader / read_document parse time, worst n',
                       min(speedups), PARSE_SPEEDUP, 'x', sense='>=',
                       basis='per-repetition ratio, interleaved in the same run'),
         common.target('startup_ratio', 'qeelgs energy (n = 2) / python -c "import numpy, '
                       'scipy.linalg"', startup['ratio']['median'], STARTUP_RATIO, 'x',
                       basis='per-repetition ratio of interleaved subprocesses'),
     ]
-    table = [[row['n'], row['bytes'], common.fmt_summary(row['time_s']['libyaml']),
-              common.fmt_summary(row['time_s']['pure_python']),
-              common.fmt_ratio(row['speedup'])] for row in rows]
+    table = [{'n': row['n'], 'bytes': row['bytes'],
+              'libyaml': common.fmt_summary(row['time_s']['libyaml']),
+              'pure Python': common.fmt_summary(row['time_s']['pure_python']),
+              'speed-up': common.fmt_ratio(row['speedup'])} for row in rows]
     parses = ', '.join(f"{common.fmt_time(row['time_s']['libyaml']['median'])} (n = {row['n']})"
                        for row in rows)
-    summary = f"libyaml parse {parses}; start-up ratio {startup['ratio']['median']:.2f}x"
+    summary = f"read_document parse {parses}; start-up ratio {startup['ratio']['median']:.2f}x"
     reps_note = common.reps_text([row['reps'] for row in rows], reps) + ' (parse, interleaved)'
     return {
         'title': TITLE, 'quick': quick, 'environment': env,
         'config': {'sizes': list(sizes), 'inputs': INPUTS, 'libyaml': USES_LIBYAML,
                    'startup_command': startup['command']},
-        'rows': rows, 'startup': startup, 'targets': targets, 'summary': summary,
-        'table': {'headers': ['n', 'bytes', 'libyaml', 'pure Python', 'speed-up'],
-                  'rows': table},
+        'parse': rows, 'startup': startup, 'targets': targets, 'summary': summary,
+        'table': table,
         'reps_note': reps_note, 'figures': [],
     }
 
@@ -145,7 +145,8 @@ def render(section, docs_dir):
              '17-digit numbers), read by the reader of `qeelgs --params` (libyaml) and by '
              "the same number rules on PyYAML's pure-Python loader, interleaved in one run.",
              '']
-    lines += common.md_table(section['table']['headers'], section['table']['rows'])
+    headers = list(section['table'][0])
+    lines += common.md_table(headers, [[row[key] for key in headers] for row in section['table']])
     lines += ['', f"Start-up: `{startup['command']}` "
               f"{common.fmt_summary(startup['time_s']['qeelgs_energy'])} against "
               '`python -c "import numpy, scipy.linalg"` '
