@@ -23,8 +23,20 @@ __all__ = ['register']
 
 #: Default wait for the action server or the status [s].
 DEFAULT_TIMEOUT = 5.0
-#: Name of the node's status on /diagnostics.
-STATUS_NAME = 'qeelgs: model'
+#: End of the name of the node's status on /diagnostics (``<full node name>: model``).
+STATUS_SUFFIX = ': model'
+
+
+def _rejection(goal, name):
+    """Say why ``name`` rejected ``goal``: the engine's message when it needs no model."""
+    from ..engine import ModelError
+    from ..engine.equality import resolve
+    try:
+        for field in ('p1', 'p0'):
+            resolve(field, getattr(goal, field, 0.0), getattr(goal, 'q' + field[1:], 0.0))
+    except ModelError as error:
+        return str(error)
+    return f'{name} rejected the goal (the node logs the field and the reason)'
 
 
 def _status_word(status):
@@ -93,8 +105,8 @@ def _run_goal(kind, action_type, goal, args, total, unit, advance):
                                                   bar, msg.feedback))
                 handle = session.wait(sent, args.timeout, f'{name} did not answer the goal')
                 if not handle.accepted:
-                    sys.stderr.write(f'qeelgs query {kind}: error: {name} rejected the goal\n')
-                    return 1
+                    sys.stderr.write(f'qeelgs query {kind}: error: {_rejection(goal, name)}\n')
+                    return 2
                 result_future = session.in_spin_thread(handle.get_result_async)
                 response = session.wait(result_future, 1e9, f'{name} sent no result')
             except KeyboardInterrupt:
@@ -179,7 +191,7 @@ def diagnostics(args):
 
     def take(msg):
         for status in msg.status:
-            if status.name == STATUS_NAME and status.hardware_id == node and not found:
+            if status.name.endswith(STATUS_SUFFIX) and status.hardware_id == node and not found:
                 found.append(status)
                 arrived.set()
 

@@ -35,7 +35,8 @@ def tidy_record(record):
         why = record.get('sampled_reason') or (
             'no sample time is configured or given, or the horizon '
             f'{record.get("horizon")!r} is not an integer multiple of it')
-        record['reason'] = f'{SAMPLED_REASON} ({", ".join(absent)}): {why}'
+        figures = [key for key in absent if not key.startswith('rel_error_estimate')]
+        record['reason'] = f'{SAMPLED_REASON} ({", ".join(figures)}): {why}'
     for key in REASON_KEYS:
         if key in record and not record[key]:
             del record[key]

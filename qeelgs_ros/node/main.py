@@ -53,9 +53,11 @@ def _init(args):
     import rclpy
     from rclpy.signals import SignalHandlerOptions
 
-    from ..params.parameter_file import rcl_compatible_copy
+    from ..params.parameter_file import check_parameter_file, rcl_compatible_copy
     argv = list(sys.argv if args is None else args)
     files = [index + 1 for index in range(len(argv) - 1) if argv[index] == '--params-file']
+    for index in files:  # refuse what qeelgs --params refuses, before rcl reads the file
+        check_parameter_file(argv[index])
     with tempfile.TemporaryDirectory(prefix='qeelgs_params_') as directory:
         rewritten = []
         for index in files:
@@ -113,6 +115,9 @@ def run(make_node, args=None, program='qeelgs_node'):
     use_single_blas_thread()
     try:
         uniform, given_file = _init(args)
+    except ModelError as error:  # a parameter file the reader refuses
+        sys.stderr.write(f'{program}: error: {error}\n')
+        return 2
     except GONE as error:  # rcl reports unreadable parameter files here
         sys.stderr.write(f'{program}: error: {_init_error(error)}\n')
         return 2

@@ -12,7 +12,6 @@ import math
 
 import numpy as np
 import scipy.linalg
-from scipy.optimize import brentq
 from scipy.special import ndtr, ndtri
 
 from .outcome import aggregate, Case, Check, ENERGY_RTOL, statistical
@@ -128,6 +127,7 @@ def interval_energies(setup, lengths=INTERVAL_LENGTHS):
     list of IntervalEvent
 
     """
+    from scipy.optimize import brentq  # loaded on use: importing validation stays cheap
     low_p, high_p, sign = _increasing_pair(setup)
     shortest = 2.0 * float(ndtri(0.5 * (1.0 + high_p)))
     r2 = setup.energy.r2
@@ -171,6 +171,7 @@ def ball_energy(setup):
         None when no such ball is reachable.
 
     """
+    from scipy.optimize import brentq  # loaded on use: importing validation stays cheap
     # Imported here: scipy.stats is slow to import and only this check needs it.
     from scipy.stats import chi2, ncx2
     model = setup.model

@@ -169,8 +169,11 @@ def test_closed_loop_states_reach_the_node_and_every_command_is_applied(ros, loo
                 lambda ms: any(status_values(m)['step'] == '10' for m in ms)), plant.stderr()
             assert plant.wait() == 0, plant.stderr()
 
+            assert commands.wait_count(11)
             streamed = [list(m.data) for m in commands.snapshot()]
-            assert len(streamed) == 10
+            # The plan's ten commands, then the final command (zero) when the plan ends at T.
+            assert len(streamed) == 11 and streamed[-1] == [0.0] * model.input_dim
+            streamed = streamed[:10]
             assert [list(f.command) for f in feedback] == streamed
             stepped = {int(status_values(m)['step']): m for m in statuses.snapshot()}
             assert sorted(stepped) == list(range(11))
