@@ -2,18 +2,20 @@
 Bad parameter files given to the node: exit code 2, one error line, no traceback.
 
 ``qeelgs_node --ros-args --params-file FILE`` is started as a real subprocess
-on each file.  rcl reads the file itself and refuses some of them first (not
-UTF-8, binary, not YAML, missing); the node then reports rcl's reason in one
-``qeelgs_node: error: params: ...`` line naming the file.  Files that rcl
-reads but that hold no valid model are refused with the field named, in the
-words of ``qeelgs --params``.  rcl's own ``[ERROR]`` log line may precede the
-node's line; nothing else is printed.
+on each file.  The node checks every file with the reader of ``qeelgs --params``
+before rcl reads it, so a file the reader refuses (not UTF-8, binary, not YAML,
+too deep, missing, empty) is refused in one ``qeelgs_node: error: params: ...``
+line naming the file, in the reader's own words; a readable file that holds
+no valid model is refused with the field named.  rcl's own ``[ERROR]`` log
+line may precede the node's line; nothing else is printed.
 """
 
 import os
 import subprocess
 
 import pytest
+from qeelgs_ros.engine import ModelError
+from qeelgs_ros.params.parameter_file import check_parameter_file
 from support.paths import CONFIG, ROOT
 from support.ros_harness import node_command, ros_env, STARTUP_TIMEOUT
 
@@ -83,8 +85,12 @@ def test_the_node_refuses_a_bad_file_in_one_line(outcomes, name):
     lines = stderr.splitlines()
     errors = [line for line in lines if line.startswith('qeelgs_node: error: ')]
     assert len(errors) == 1, stderr
-    assert CASES[name][1].format(path=path) in errors[0], errors[0]
-    if "'--params-file" in CASES[name][1]:
+    try:
+        check_parameter_file(path)  # what qeelgs --params says of the file itself
+    except ModelError as error:
+        assert errors[0] == f'qeelgs_node: error: {error}', errors[0]
         assert errors[0].startswith('qeelgs_node: error: params: '), errors[0]
+    else:
+        assert CASES[name][1].format(path=path) in errors[0], errors[0]
     others = [line for line in lines if line not in errors]
     assert all(line.startswith('[ERROR] ') and '[rcl]' in line for line in others), stderr
