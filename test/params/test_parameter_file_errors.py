@@ -161,15 +161,17 @@ def test_a_matrix_of_the_wrong_size_or_kind_names_its_field(tmp_path, capsys, sy
 
 
 @pytest.mark.parametrize('scale, field, words', [
-    ('1e308', 'system.Sigma', 'exceed the floating-point range (Sigma or B M^+ B^T is too large)'),
-    ('1e-320', 'system.B', 'is outside the floating-point range'),
+    # A huge Sigma: the Gramians themselves overflow.
+    ('1e308', 'system.Sigma', 'overflow (Sigma or B M^+ B^T is too large)'),
+    # A tiny Sigma: the effort weight M = B^T Sigma^-1 B overflows (not an underflow).
+    ('1e-320', 'system.B', 'the effort weight B^T Sigma^-1 B overflows'),
 ])
 def test_overflow_and_underflow_of_sigma_are_named(tmp_path, capsys, scale, field, words):
     text = GOOD.replace('Sigma: [0.25, 0.0,\n              0.0, 0.25]',
                         f'Sigma: [{scale}, 0.0, 0.0, {scale}]')
     path = _write(tmp_path, 'scaled', text.encode())
     line = _refused_in_one_line(capsys, path, f'{field}: ', words)
-    assert 'underflow' not in line if scale == '1e308' else 'overflow' not in line
+    assert 'underflow' not in line
 
 
 def test_the_pure_python_loader_reads_the_same_documents():
