@@ -22,8 +22,8 @@ from scipy.special import ndtr, ndtri
 
 from . import feedback_hjb
 from .equality import Probability
-from .feedback import _frame, _reachable, kappa_range
 from .feedback_memo import array_key, Memo
+from .feedback_reduction import is_reachable, kappa_range, terminal_frame
 from .model import ModelError, numbers
 from .results import Record
 
@@ -248,7 +248,7 @@ def tradeoff(model, effort, horizon_gramians, base, w=None, p1=None, q1=None, en
         if closed:
             reach = _closed_reach(kappas.kappa_min, base, budgets)
         else:
-            up = _frame(model, horizon_gramians, Probability.from_z(base.z + 1.0), base, w)
+            up = terminal_frame(model, horizon_gramians, Probability.from_z(base.z + 1.0), base, w)
             reach = _hjb_reach(setup.prof, up, budgets)
         return TradeoffResult(energy=budgets, p1_open=ndtr(base.z + shift),
                               q1_open=ndtr(-base.z - shift), p1_feedback=1.0 - reach,
@@ -277,7 +277,7 @@ def tradeoff(model, effort, horizon_gramians, base, w=None, p1=None, q1=None, en
                 (-1, ~up & (targets_p < base.p), Probability.from_z(base.z - 1.0))):
             if not mask.any():
                 continue
-            frame = _frame(model, horizon_gramians, sample, base, w)
+            frame = terminal_frame(model, horizon_gramians, sample, base, w)
             miss = targets_q[mask] if frame.sign > 0 else targets_p[mask]
             e_feedback[mask] = _hjb_energies(setup, direction, frame, miss)
     return TradeoffResult(p1=targets_p, q1=targets_q, e_open=e_open, e_feedback=e_feedback,
@@ -302,12 +302,12 @@ def _setup(model, effort, horizon_gramians, base, w):
                     float(horizon_gramians.horizon), tuple(base))
 
     def build():
-        if not _reachable(horizon_gramians, w):
+        if not is_reachable(horizon_gramians, w):
             raise ModelError('w', 'direction w is not reachable on the horizon')
         horizon = horizon_gramians.horizon
         kappas = kappa_range(model.A, model.Sigma, effort.gram_weight, w, horizon)
         closed = kappas.constant and model.P0 is None
-        frame = _frame(model, horizon_gramians, Probability.from_z(1.0), base, w)
+        frame = terminal_frame(model, horizon_gramians, Probability.from_z(1.0), base, w)
         r2 = float(w @ horizon_gramians.W @ w) / (frame.scale ** 2 * (1.0 + frame.spread))
         prof = None if closed else feedback_hjb.profile(model.A, model.Sigma,
                                                         effort.gram_weight, w, horizon)

@@ -17,7 +17,8 @@ import pytest
 from qeelgs_ros.engine import feedback_hjb
 from qeelgs_ros.engine import Model, ModelError, Solver
 from qeelgs_ros.engine.equality import Probability, resolve
-from qeelgs_ros.engine.feedback import binary_kl, closed_loop, kappa_profile, kappa_range
+from qeelgs_ros.engine.feedback import closed_loop
+from qeelgs_ros.engine.feedback_reduction import binary_kl, kappa_profile, kappa_range
 from qeelgs_ros.engine.feedback_tradeoff import kl_array, tradeoff
 import scipy.integrate
 import scipy.interpolate
