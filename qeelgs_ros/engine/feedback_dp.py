@@ -35,6 +35,10 @@ from .feedback_grid import cubic, cubic_rows, Grid, hat_kernel, smooth, Smoother
 from .feedback_memo import array_key, Memo
 from .feedback_root import family_root, residual_function
 
+__all__ = ['at_start', 'backward', 'DpSolution', 'evaluate', 'search', 'smoothers', 'solve',
+           'StatisticChain', 'Tables']
+
+
 #: Relative accuracy of the probability the root finder achieves.
 PROBABILITY_RTOL = 1e-10
 #: First step of the secant method in ``log lambda``.
