@@ -16,6 +16,9 @@ from .cache import (GramianCache, HorizonGramians, MAX_NORM_HORIZON,  # noqa: F4
 from .control import ContinuousControl, zoh_sequence
 from .equality import gap_error, min_energy, Probability, quantile_gap, quantile_reach, resolve
 from .errors import ModelError, NumericalLimitError
+from .feedback import closed_loop
+from .feedback_memo import array_key, Memo
+from .feedback_tradeoff import tradeoff
 from .inputs import as_count, as_scalar, is_empty
 from .model import (MAX_STEPS, Model, request_direction, request_horizon, request_sample_time,
                     steps_for)
@@ -32,6 +35,8 @@ MAX_PLAN_VALUES = 10_000_000
 MODES = ('zoh', 'discrete')
 #: Default of the largest number of steps a plan may have (the node's ``max_plan_steps``).
 DEFAULT_MAX_PLAN_STEPS = 1_000_000
+#: Closed-loop answers (each with its policy table) a solver keeps.
+FEEDBACK_MEMO_SIZE = 16
 
 
 class Solver:
@@ -64,6 +69,8 @@ class Solver:
             'max_plan_steps', max_plan_steps, largest=MAX_STEPS)
         # The model is immutable: the statistics of its own w and horizon are kept.
         self._defaults = {}
+        # Closed-loop answers (with their policies) per target, w, horizon and mode.
+        self._closed_loops = Memo(FEEDBACK_MEMO_SIZE)
 
     def with_model(self, model):
         """Return a solver for ``model``, keeping these Gramians when the plant is unchanged."""
@@ -73,6 +80,7 @@ class Solver:
         """Return a solver for the same model and Gramians with another plan step limit."""
         solver = Solver(self.model, self.cache, max_plan_steps)
         solver._defaults = self._defaults
+        solver._closed_loops = self._closed_loops
         return solver
 
     def warm(self):
@@ -271,6 +279,85 @@ class Solver:
         return ContinuousControl(A=self.model.A, gain=self.cache.effort.gain, w=w,
                                  horizon=result.horizon, beta=result.beta, energy=result.e_min,
                                  shift=result.shift)
+
+    def feedback(self, p1=None, q1=None, p0=None, q0=None, w=None, horizon=None,
+                 sample_time=None, mode='zoh', max_command=None):
+        """
+        Closed-loop minimum energies and the sampled feedback policy; see :class:`ClosedLoop`.
+
+        Parameters
+        ----------
+        p1, q1, p0, q0, w, horizon
+            As in :meth:`min_energy`.
+        sample_time : float, optional
+            dt [s] of the sampled optima and the policy; the model's by default.
+            Without one (or when it does not divide the horizon) only the
+            continuous figures are computed and the policy is None.
+        mode : {'zoh', 'discrete'}
+            Metric whose policy is returned (both sampled optima are computed).
+        max_command : float, optional
+            Elementwise clipping of the policy's commands; what it then reaches
+            and costs is in the result.
+
+        Returns
+        -------
+        ClosedLoop
+            ``result`` (a ``FeedbackResult``), ``policy`` and the normalized frame.
+            Cached: the same question returns the same object.
+
+        Raises
+        ------
+        ModelError
+            Bad input.
+        NumericalLimitError
+            When ``R_T^2`` is not resolved to :data:`ACCURACY_RTOL`.
+
+        """
+        mode = mode or 'zoh'
+        if mode not in MODES:
+            raise ModelError('mode', f'must be one of {", ".join(MODES)}, got {mode!r}')
+        target = resolve('p1', p1, q1)
+        if target is None:
+            raise ModelError('p1', 'give the target probability p1 or its complement q1')
+        if max_command is not None:
+            max_command = as_scalar('max_command', max_command, positive=True)
+            if max_command == 0.0:
+                raise ModelError('max_command', 'must be > 0')
+        terminal = self._terminal(w, horizon)
+        base, _ = self._baseline(terminal, p0, q0)
+        if quantile_gap(base, target) != 0.0:
+            terminal.check_resolved()
+        dt = request_sample_time(self.model, sample_time)
+        sampled = None
+        if dt is not None:
+            field = 'sample_time' if sample_time not in (None, 0.0) else 'horizon'
+            if sample_time not in (None, 0.0) or terminal.horizon == self.model.horizon:
+                steps_for(terminal.horizon, dt, field)
+                sampled = self._sampled(terminal.horizon, dt, field=field)
+            else:
+                sampled, _ = self._sampled_companion(terminal)
+        key = array_key(target.p, target.q, base.p, base.q, terminal.w, terminal.horizon,
+                        None if sampled is None else dt, mode, max_command)
+
+        def build():
+            return closed_loop(self.model, self.cache.effort, self.cache.horizon(
+                terminal.horizon), target, base, w=terminal.w, sampled=sampled, mode=mode,
+                max_command=max_command)
+        return self._closed_loops.get(key, build)
+
+    def tradeoff(self, p1=None, q1=None, energy=None, p0=None, q0=None, w=None, horizon=None):
+        """
+        Open-loop and feedback energies for an array of targets, or probabilities for budgets.
+
+        Exactly one of ``p1``, ``q1`` (arrays of targets) and ``energy`` (an
+        array of budgets >= 0) is given; ``p0``, ``q0``, ``w``, ``horizon`` as
+        in :meth:`min_energy`.  One vectorized call; see ``TradeoffResult``.
+        """
+        terminal = self._terminal(w, horizon)
+        terminal.check_resolved()
+        base, _ = self._baseline(terminal, p0, q0)
+        return tradeoff(self.model, self.cache.effort, self.cache.horizon(terminal.horizon),
+                        base, w=terminal.w, p1=p1, q1=q1, energy=energy)
 
     def plan(self, p1=None, q1=None, p0=None, q0=None, w=None, horizon=None, sample_time=None,
              mode='zoh'):
