@@ -1,0 +1,636 @@
+"""
+The Gramians of a piecewise-constant plant, composed from those of its segments.
+
+With ``Psi_k = e^{A_k d_k}`` and ``G_k`` a segment's own Gramian on ``[0, d_k]``,
+
+    Psi(T, 0) = Psi_K ... Psi_1,
+    G(T) = sum_k Psi(T, t_k) G_k Psi(T, t_k)^T,   Psi(T, t_k) = Psi_K ... Psi_{k+1},
+
+computed forward, ``G <- Psi_k G Psi_k^T + G_k``: the factor of the sum is the
+QR compression of ``[Psi_k U, U_k]``, exactly the doubling step of
+:mod:`~qeelgs_ros.engine.gramians` with two different transitions, so nothing
+is subtracted and the row error bounds carry through.  ``V_T`` uses each
+segment's Sigma, ``W_c`` each segment's ``B M^+ B^T`` (or ``B R^-1 B^T``).
+
+The sampled chain on a grid ``dt = T / N`` is time-varying: a run of steps
+inside one segment is that segment's exact ZOH chain, summed by doubling
+(:meth:`GramianCache.sampled` of the segment); a step that straddles
+boundaries is discretized exactly by composing the sub-interval exponentials,
+the command held across all of them.  The records are those the solver reads:
+:class:`~qeelgs_ros.engine.cache.HorizonGramians` for the continuous
+quantities, and :class:`SampledSchedule` (the factors of
+:class:`~qeelgs_ros.engine.cache.SampledGramians` and the time-varying chain)
+for the sampled ones.  ``docs/segments.md`` gives the mathematics.
+"""
+
+from collections import OrderedDict
+from dataclasses import dataclass
+import math
+import threading
+
+import numpy as np
+
+from .cache import GramianCache, HorizonGramians, PERTURBATION_RUNS, SampledGramians
+from .control import ContinuousControl, effort_factor, EffortFactor, input_rank, zoh_sequence
+from .discretize import discretize_zoh
+from .errors import ModelError, NumericalLimitError
+from .gramians import _jitter, _join, _Transition, doublings, Factor
+from .model import STEP_RTOL, steps_for
+from .schedule import segment_fields
+from .threads import blas_threads_for
+
+__all__ = ['grid_plan', 'RunItem', 'sampled_zoh_sequence', 'schedule_control',
+           'ScheduleControl', 'ScheduleGramians', 'SampledSchedule', 'StraddleItem']
+
+_EPS = float(np.finfo(float).eps)
+
+
+def _row_norms(matrix):
+    return np.linalg.norm(matrix, axis=1) if matrix.size else np.zeros(matrix.shape[0])
+
+
+def _segment_transition(grams):
+    """
+    Return ``e^{A d}`` of a segment's :class:`HorizonGramians` with its error bounds.
+
+    The transition comes from k squarings of ``e^{A tau}``; each doubles the
+    first-order error (the model of :mod:`~qeelgs_ros.engine.gramians`), so
+    ``|dPsi| <= (2^{k+1} - 1) eps |Psi|`` componentwise, hence in norm too.
+    """
+    relative = (2.0 ** (grams.doublings + 1) - 1.0) * _EPS
+    matrix = grams.transition
+    return _Transition(matrix, relative, relative * float(np.linalg.norm(matrix)))
+
+
+def _power(step, count):
+    """Return the transition ``step^count`` (bits from the most significant, as the sums)."""
+    power = step
+    for bit in bin(int(count))[3:]:
+        power = power.times(power)
+        if bit == '1':
+            power = step.times(power)
+    return power
+
+
+def _transport(accumulated, step, own, generator=None):
+    """Return the factors of ``step G step^T + G_own`` for each pair (None: ``G_own``)."""
+    if accumulated is None:
+        return list(own)
+    return [_join(step.apply(gram, generator), part, generator)
+            for gram, part in zip(accumulated, own)]
+
+
+def _input_level(factor):
+    """Return the largest relative row error of an effort factor (0 when it is empty)."""
+    if factor is None or not factor.root.size:
+        return 0.0
+    rows = _row_norms(factor.root)
+    return float(np.max(np.divide(factor.row_error, rows, out=np.zeros_like(rows),
+                                  where=rows > 0.0)))
+
+
+# -- the sample grid ---------------------------------------------------------------------
+
+
+def grid_plan(boundaries, steps):
+    """
+    Split the ZOH grid ``j dt`` (``dt = T / N``) into runs inside segments and straddling steps.
+
+    A boundary within ``STEP_RTOL * T`` of a grid point is taken to lie on it.
+
+    Parameters
+    ----------
+    boundaries : array_like, shape (K+1,)
+        ``0 = t_0 < ... < t_K = T`` [s].
+    steps : int
+        N.
+
+    Returns
+    -------
+    list of tuple
+        In time order: ``('run', k, start, count)`` for ``count`` whole steps from
+        step ``start`` inside segment k, ``('straddle', start, ((k, h), ...))`` for
+        the step ``start`` made of sub-intervals of length h [s] in segments k.
+
+    """
+    boundaries = np.asarray(boundaries, dtype=float)
+    horizon = float(boundaries[-1])
+    dt = horizon / steps
+    position = boundaries / dt
+    nearest = np.rint(position)
+    aligned = np.abs(position - nearest) <= STEP_RTOL * steps
+    position = np.where(aligned, nearest, position)
+    times = np.where(aligned, nearest * dt, boundaries)
+    times[-1] = horizon
+    count = len(boundaries) - 1
+    items = []
+    step, segment = 0, 0
+    while step < steps:
+        while segment + 1 < count and position[segment + 1] <= step:
+            segment += 1
+        whole = int(math.floor(position[segment + 1])) - step
+        if whole >= 1:
+            items.append(('run', segment, step, whole))
+            step += whole
+            continue
+        start, end = step * dt, horizon if step + 1 == steps else (step + 1) * dt
+        pieces = []
+        for index in range(segment, count):
+            if times[index] >= end:
+                break
+            length = min(float(times[index + 1]), end) - max(float(times[index]), start)
+            if length > 0.0:
+                pieces.append((index, length))
+        items.append(('straddle', step, tuple(pieces)))
+        step += 1
+    return items
+
+
+# -- records -----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RunItem:
+    """
+    ``count`` grid steps from step ``start``, all inside segment ``segment``.
+
+    ``gramians`` are the segment's :class:`SampledGramians` of this many steps
+    (its chain ``A_d``, ``B_d``, gains and factors, summed by doubling);
+    ``effort`` is the segment's effort weight (``M = effort.weight_root^T
+    effort.weight_root``); ``after`` is the transition from the end of the run to T.
+    """
+
+    segment: int
+    start: int
+    count: int
+    gramians: SampledGramians
+    effort: EffortFactor
+    after: np.ndarray
+
+    @property
+    def A_d(self):
+        """Return the step's transition, shape (n, n)."""
+        return self.gramians.chain.A_d
+
+    @property
+    def B_d(self):
+        """Return the step's input matrix, shape (n, m)."""
+        return self.gramians.chain.B_d
+
+
+@dataclass(frozen=True)
+class StraddleItem:
+    """
+    One grid step that crosses segment boundaries, discretized exactly.
+
+    With sub-intervals ``(k_i, h_i)`` in time order and ``E_i = e^{A_{k_i} h_i}``,
+    ``A_d = E_p ... E_1``, ``B_d = sum_i E_p ... E_{i+1} Gamma_i B_{k_i}``,
+    ``Sigma_d = sum_i (E_p ... E_{i+1}) Sigma_d,i (E_p ... E_{i+1})^T``; the held
+    command costs ``1/2 U^T M_step U`` with ``M_step = sum_i h_i M_{k_i} = G^T G``.
+
+    Attributes
+    ----------
+    start : int
+        The step's index.
+    pieces : tuple of (int, float)
+        Segment index and sub-interval length [s].
+    A_d, B_d : ndarray, shapes (n, n), (n, m)
+    B_d_error : float
+        Bound of the error of each row of ``B_d``.
+    Sigma_d_factor : Factor
+    zoh_weight_root : ndarray, shape (k, m)
+        G of ``M_step = G^T G`` (the true continuous energy of the held command).
+    gain_zoh : ndarray, shape (m, n)
+        ``M_step^+ B_d^T``.
+    zoh_factor : Factor
+        Factor of ``B_d M_step^+ B_d^T``.
+    chain_effort : EffortFactor
+        ``M_d = B_d^T Sigma_d^-1 B_d`` of the step (the chain's KL).
+    after : ndarray, shape (n, n)
+        Transition from the end of the step to T.
+
+    """
+
+    start: int
+    pieces: tuple
+    A_d: np.ndarray
+    B_d: np.ndarray
+    B_d_error: float
+    Sigma_d_factor: Factor
+    zoh_weight_root: np.ndarray
+    gain_zoh: np.ndarray
+    zoh_factor: Factor
+    chain_effort: EffortFactor
+    after: np.ndarray
+
+    @property
+    def count(self):
+        """Return 1 (one step)."""
+        return 1
+
+
+@dataclass(frozen=True)
+class SampledSchedule:
+    """
+    Sampled-data quantities of a schedule for (T, dt): the time-varying chain and both metrics.
+
+    ``V_N_factor``, ``W_zoh_factor`` and ``W_discrete_factor`` are what
+    :class:`SampledGramians` holds under the same names (``V_N`` equals ``V_T``);
+    ``items`` is the chain in time order (:class:`RunItem`, :class:`StraddleItem`).
+    """
+
+    steps: int
+    sample_time: float
+    items: tuple
+    V_N_factor: Factor
+    W_zoh_factor: Factor
+    W_discrete_factor: Factor
+    doublings: int
+
+    @property
+    def V_N(self):
+        """``V_N``, shape (n, n)."""
+        return self.V_N_factor.matrix
+
+    @property
+    def W_zoh(self):
+        """``W_zoh``, shape (n, n)."""
+        return self.W_zoh_factor.matrix
+
+    @property
+    def W_discrete(self):
+        """``W_discrete``, shape (n, n)."""
+        return self.W_discrete_factor.matrix
+
+
+# -- the cache ---------------------------------------------------------------------------
+
+
+class ScheduleGramians:
+    """
+    Gramians of one :class:`~qeelgs_ros.engine.schedule.Schedule`, per horizon and sample time.
+
+    Each segment keeps its own :class:`GramianCache`; :meth:`horizon` and
+    :meth:`sampled` compose their entries.  A one-segment schedule returns the
+    segment cache's records themselves, so it equals the constant plant bit for
+    bit.  Thread-safe; keeps the ``size`` most recently used entries of each kind.
+
+    Raises
+    ------
+    ModelError
+        When a segment's noise or effort weight cannot be factored (naming
+        ``system.<segment>.<field>``).
+
+    """
+
+    def __init__(self, schedule, size=32):
+        self.schedule = schedule
+        caches = []
+        for segment in schedule.segments:
+            with segment_fields(segment.name):
+                caches.append(GramianCache(segment.plant, size))
+        self.segment_caches = tuple(caches)
+        self._size = size
+        self._lock = threading.Lock()
+        self._horizons = OrderedDict()
+        self._sampled = OrderedDict()
+
+    def _lookup(self, table, key, build):
+        with self._lock:
+            entry = table.get(key)
+            if entry is None:
+                with blas_threads_for(self.schedule.state_dim):
+                    entry = build()
+                table[key] = entry
+                if len(table) > self._size:
+                    table.popitem(last=False)
+            else:
+                table.move_to_end(key)
+            return entry
+
+    def horizon(self, horizon=None):
+        """:class:`HorizonGramians` on ``[0, horizon]`` (the schedule's T by default)."""
+        horizon = self.schedule.horizon if horizon is None else horizon
+        return self._lookup(self._horizons, horizon, lambda: self._build_horizon(horizon))
+
+    def sampled(self, horizon, sample_time):
+        """:class:`SampledSchedule` for (T, dt); T must be the schedule's horizon."""
+        return self._lookup(self._sampled, (horizon, sample_time),
+                            lambda: self._build_sampled(horizon, sample_time))
+
+    def _segment_call(self, index, method, *args):
+        with segment_fields(self.schedule.segments[index].name):
+            return getattr(self.segment_caches[index], method)(*args)
+
+    def segment_horizons(self, horizon):
+        """Return the segments' HorizonGramians on the schedule cut at ``horizon``."""
+        prefix = self.schedule.until(horizon)
+        return [self._segment_call(index, 'horizon', segment.duration)
+                for index, segment in enumerate(prefix.segments)]
+
+    def _build_horizon(self, horizon):
+        parts = self.segment_horizons(horizon)
+        if len(parts) == 1:
+            return parts[0]
+        with np.errstate(over='ignore', invalid='ignore', under='ignore'):
+            psi = _segment_transition(parts[0])
+            grams = [parts[0].V_factor, parts[0].W_factor]
+            for part in parts[1:]:
+                step = _segment_transition(part)
+                grams = _transport(grams, step, (part.V_factor, part.W_factor))
+                psi = step.times(psi)
+            V, W = grams
+            squares = [float(np.linalg.norm(gram.root)) ** 2 for gram in grams]
+        if not (np.isfinite(psi.matrix).all() and all(math.isfinite(x) for x in squares)):
+            raise NumericalLimitError('horizon', f'the Gramians of the schedule on [0, '
+                                      f'{horizon!r}] overflow (growing modes); shorten the '
+                                      'horizon or the unstable segments')
+        inputs = [part.W_factor_input for part in parts]
+        return HorizonGramians(
+            horizon=horizon, transition=psi.matrix, V_factor=V, W_factor=W,
+            doublings=sum(part.doublings + 1 for part in parts) - 1,
+            W_factor_input=max(inputs, key=_input_level),
+            experiment=lambda: _composed_experiment(parts))
+
+    def _build_sampled(self, horizon, sample_time):
+        if abs(horizon - self.schedule.horizon) > STEP_RTOL * self.schedule.horizon:
+            raise ModelError('horizon', f'{horizon!r} is not the schedule\'s horizon '
+                             f'{self.schedule.horizon!r}: sampled figures need the whole '
+                             'schedule')
+        steps = steps_for(horizon, sample_time)
+        if len(self.schedule) == 1:
+            grams = self._segment_call(0, 'sampled', horizon, sample_time)
+            item = RunItem(segment=0, start=0, count=steps, gramians=grams,
+                           effort=self.segment_caches[0].effort, after=np.eye(self.schedule.state_dim))
+            return SampledSchedule(steps=steps, sample_time=horizon / steps, items=(item,),
+                                   V_N_factor=grams.V_N_factor,
+                                   W_zoh_factor=grams.W_zoh_factor,
+                                   W_discrete_factor=grams.W_discrete_factor,
+                                   doublings=grams.doublings)
+        dt = horizon / steps
+        built = []
+        with np.errstate(over='ignore', invalid='ignore', under='ignore', divide='ignore'):
+            for entry in grid_plan(self.schedule.boundaries, steps):
+                if entry[0] == 'run':
+                    _, index, start, count = entry
+                    grams = self._segment_call(index, 'sampled', count * dt, dt)
+                    step = _power(_Transition.of(grams.chain.A_d), count)
+                    own = (grams.V_N_factor, grams.W_zoh_factor, grams.W_discrete_factor)
+                    built.append((entry, grams, step, own, grams.doublings))
+                else:
+                    parts = self._straddle(entry[2])
+                    step, own = parts[0], parts[1]
+                    built.append((entry, parts, step, own, parts[-1]))
+            accumulated = None
+            for _, _, step, own, _ in built:
+                accumulated = _transport(accumulated, step, own)
+            if not all(np.isfinite(x.root).all() for x in accumulated):
+                raise NumericalLimitError('sample_time', 'the sampled Gramians of the schedule '
+                                          'overflow')
+            items = self._items(built)
+        V_N, W_zoh, W_discrete = accumulated
+        return SampledSchedule(steps=steps, sample_time=dt, items=tuple(items), V_N_factor=V_N,
+                               W_zoh_factor=W_zoh, W_discrete_factor=W_discrete,
+                               doublings=sum(entry[4] + 1 for entry in built) - 1)
+
+    def _items(self, built):
+        """Return the chain's records with the transition from each one's end to T."""
+        n = self.schedule.state_dim
+        after = np.eye(n)
+        items = []
+        for entry, data, step, _, _ in reversed(built):
+            if entry[0] == 'run':
+                items.append(RunItem(segment=entry[1], start=entry[2], count=entry[3],
+                                     gramians=data, effort=self.segment_caches[entry[1]].effort,
+                                     after=after))
+            else:
+                items.append(StraddleItem(start=entry[1], pieces=entry[2], after=after,
+                                          **data[2]))
+            after = after @ step.matrix
+        return items[::-1]
+
+    def _straddle(self, pieces):
+        """
+        Return ``(transition, (Sigma_d, zoh, discrete) factors, fields, doublings)`` of a step.
+
+        ``pieces`` are (segment index, length) in time order.
+        """
+        segments = self.schedule.segments
+        transition = None
+        B_d = B_error = sigma = None
+        roots, ranks = [], []
+        count = 0
+        for index, length in pieces:
+            segment, cache = segments[index], self.segment_caches[index]
+            with segment_fields(segment.name):
+                chain = discretize_zoh(segment.A, segment.B, segment.Sigma, length,
+                                       cache.sigma_root)
+            step = _Transition.of(chain.A_d)
+            count += doublings(segment.A, length) + 1
+            if transition is None:
+                transition, B_d, B_error = step, chain.B_d, chain.B_d_error
+                sigma = chain.Sigma_d_factor
+            else:
+                spread = float(np.linalg.norm(step.matrix, 2))
+                B_error = (spread * B_error + chain.B_d_error
+                           + 2 * _EPS * float(np.linalg.norm(step.matrix @ B_d, 2)))
+                B_d = step.matrix @ B_d + chain.B_d
+                sigma = _join(step.apply(sigma), chain.Sigma_d_factor)
+                transition = step.times(transition)
+            roots.append(math.sqrt(length) * cache.effort.weight_root)
+            ranks.append(None if segment.R is not None else segment.B)
+        if not all(np.isfinite(x).all() for x in (transition.matrix, B_d, sigma.root)):
+            raise NumericalLimitError('sample_time', 'the ZOH discretization of a step across '
+                                      'segment boundaries overflows')
+        zoh_root, gain, zoh_factor = _held_weight(np.vstack(roots), ranks, B_d, B_error)
+        try:
+            chain_effort = effort_factor(B_d, None, field='sample_time (Sigma_d)',
+                                         sigma_root=sigma, input_error=B_error)
+        except NumericalLimitError as error:
+            raise NumericalLimitError('sample_time', error.reason) from None
+        fields = dict(A_d=transition.matrix, B_d=B_d, B_d_error=B_error, Sigma_d_factor=sigma,
+                      zoh_weight_root=zoh_root, gain_zoh=gain, zoh_factor=zoh_factor,
+                      chain_effort=chain_effort)
+        return transition, (sigma, zoh_factor, chain_effort.root), fields, count - 1
+
+
+def _held_weight(root, inputs, B_d, B_error):
+    """
+    Return ``(G, M_step^+ B_d^T, factor of B_d M_step^+ B_d^T)`` for ``M_step = G^T G``.
+
+    The rank is decided from the inputs alone (never from the noise): m when a
+    piece has an SPD weight R, else the rank of the stacked B's, whose null
+    space is that of ``M_step``.
+    """
+    m = root.shape[1]
+    n = B_d.shape[0]
+    _, singular, right_t = np.linalg.svd(root, full_matrices=False)
+    if any(item is None for item in inputs):
+        # An SPD weight on a piece of positive length makes M_step SPD.
+        rank = m
+    else:
+        stacked = np.vstack(inputs)
+        rank = input_rank(np.linalg.svd(stacked, compute_uv=False), stacked.shape)
+    pinv_root = right_t[:rank].T / singular[:rank]
+    factor = B_d @ pinv_root
+    gain = pinv_root @ factor.T
+    if rank:
+        conditioning = n + m + float(singular[0] / singular[rank - 1])
+        error = np.hypot(conditioning * _EPS * _row_norms(factor),
+                         B_error * float(np.linalg.norm(pinv_root, 2)))
+    else:
+        error = np.zeros(n)
+    return root, gain, Factor(factor, error)
+
+
+def _composed_experiment(parts):
+    """Return the composed factors of :data:`PERTURBATION_RUNS` perturbed runs (seeded)."""
+    generator = np.random.default_rng(PERTURBATION_RUNS)
+    perturbed = [part.perturbed for part in parts]
+    runs = []
+    with np.errstate(all='ignore'):
+        for run in range(PERTURBATION_RUNS):
+            grams = list(perturbed[0][run])
+            for part, pairs in zip(parts[1:], perturbed[1:]):
+                step = _Transition.of(_jitter(part.transition, generator))
+                grams = _transport(grams, step, pairs[run], generator)
+            runs.append(tuple(grams))
+    return runs
+
+
+# -- controls ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ScheduleControl:
+    """
+    The piecewise matched filter ``u*(s) = beta M_k^+ B_k^T Psi(T, s)^T w`` on segment k.
+
+    Attributes
+    ----------
+    pieces : tuple of ContinuousControl
+        Segment k's filter, with ``w`` replaced by ``Psi(T, t_k)^T w`` and the
+        horizon by ``t_k`` (its end): ``Psi(T, s) = Psi(T, t_k) e^{A_k (t_k - s)}``.
+    boundaries : ndarray, shape (K+1,)
+    beta : float
+    energy : float
+        ``1/2 int u^T M(t) u dt = beta^2 (w^T W_c w) / 2``.
+    shift : float
+        Terminal mean shift ``beta w^T W_c w``.
+
+    """
+
+    pieces: tuple
+    boundaries: np.ndarray
+    beta: float
+    energy: float
+    shift: float
+
+    def at(self, times):
+        """
+        Evaluate ``u*(t)`` for times in ``[0, T]`` (at a boundary, the later segment's value).
+
+        Returns
+        -------
+        ndarray, shape (len(times), m)
+
+        """
+        times = np.atleast_1d(np.asarray(times, dtype=float))
+        horizon = float(self.boundaries[-1])
+        if times.ndim != 1 or not (np.isfinite(times).all() and (
+                times.size == 0 or (times.min() >= 0.0
+                                    and times.max() <= horizon * (1 + 1e-12)))):
+            raise ModelError('times', f'must be a flat list of times in [0, {horizon}]')
+        index = np.searchsorted(self.boundaries[1:-1], times, side='right')
+        out = np.zeros((times.size, self.pieces[0].gain.shape[0]))
+        for k, piece in enumerate(self.pieces):
+            chosen = index == k
+            if chosen.any():
+                out[chosen] = piece.at(np.minimum(times[chosen], piece.horizon))
+        return out
+
+
+def schedule_control(grams, cache, w, beta):
+    """
+    Return the :class:`ScheduleControl` of gain beta for direction w on the whole schedule.
+
+    Parameters
+    ----------
+    grams : HorizonGramians
+        Of :meth:`ScheduleGramians.horizon` (for ``w^T W_c w``).
+    cache : ScheduleGramians
+    w : ndarray, shape (n,)
+    beta : float
+
+    """
+    schedule = cache.schedule
+    boundaries = schedule.boundaries
+    transitions = [part.transition for part in cache.segment_horizons(schedule.horizon)]
+    seeds = [np.asarray(w, dtype=float)]
+    for transition in transitions[:0:-1]:
+        seeds.append(transition.T @ seeds[-1])
+    seeds = seeds[::-1]
+    w_wc_w = float(np.asarray(w) @ grams.W @ np.asarray(w))
+    pieces = tuple(
+        ContinuousControl(A=segment.A, gain=segment_cache.effort.gain, w=seed,
+                          horizon=float(end), beta=beta, energy=math.nan, shift=math.nan)
+        for segment, segment_cache, seed, end in zip(
+            schedule.segments, cache.segment_caches, seeds, boundaries[1:]))
+    return ScheduleControl(pieces=pieces, boundaries=boundaries, beta=beta,
+                           energy=0.5 * beta * beta * w_wc_w, shift=beta * w_wc_w)
+
+
+def sampled_zoh_sequence(sampled, w, shift, w_gram_w, metric='zoh'):
+    """
+    Return the optimal ZOH sequence of the time-varying chain reaching a terminal mean shift.
+
+    ``U_j = lambda gain_j g_j`` with ``g_j = Phi(T, t_{j+1})^T w`` and the step's
+    gain (``M_j^+ B_d,j^T`` with ``M_j = dt M`` inside a segment or ``M_step`` on a
+    straddling step, for ``zoh``; ``M_d,j^+ B_d,j^T`` for ``discrete``).
+
+    Parameters
+    ----------
+    sampled : SampledSchedule
+    w : ndarray, shape (n,)
+    shift : float
+        Required terminal mean shift delta.
+    w_gram_w : float
+        ``w^T W w`` of the metric's Gramian.
+    metric : {'zoh', 'discrete'}
+
+    Returns
+    -------
+    u : ndarray, shape (N, m)
+    energy : float
+        The metric's energy, summed from u.
+    realized_shift : float
+        ``sum_j g_j^T B_d,j U_j``, summed from u.
+
+    """
+    rows, energies, shifts = [], [], []
+    w = np.asarray(w, dtype=float)
+    for item in sampled.items:
+        seed = item.after.T @ w
+        if isinstance(item, RunItem):
+            grams = item.gramians
+            if metric == 'zoh':
+                root = math.sqrt(grams.chain.sample_time) * item.effort.weight_root
+                gain = grams.gain_zoh
+            else:
+                root, gain = grams.chain_effort.weight_root, grams.chain_effort.gain
+            u, energy, realized = zoh_sequence(item.A_d, item.B_d, gain, root, seed, shift,
+                                               w_gram_w, item.count)
+        else:
+            if metric == 'zoh':
+                root, gain = item.zoh_weight_root, item.gain_zoh
+            else:
+                root, gain = item.chain_effort.weight_root, item.chain_effort.gain
+            u = (shift / w_gram_w) * (gain @ seed)[None, :]
+            weighted = root @ u[0]
+            energy = 0.5 * float(weighted @ weighted)
+            realized = float(seed @ item.B_d @ u[0])
+        rows.append(u)
+        energies.append(energy)
+        shifts.append(realized)
+    return np.vstack(rows), math.fsum(energies), math.fsum(shifts)
+
