@@ -725,3 +725,151 @@ def h_transform_multiplier(kappa, p1, q1, p0, q0, remaining, z):
     h, dh = _h_parts(mp.mpf(p1), mp.mpf(q1), mp.mpf(p0), mp.mpf(q0), mp.mpf(remaining),
                      mp.mpf(z))
     return mp.mpf(kappa) * dh / h
+
+
+# -- piecewise-constant plants (schedules) -----------------------------------------------------
+#
+# Appended for the schedule engine.  Independent of its composition and doubling: the sampled
+# chain is built step by step from the definition (each grid step cut at the boundaries it
+# crosses, its sub-interval exponentials, ZOH inputs and noise Gramians at 50 digits) and the
+# discrete Gramians are the plain sums over the steps.
+
+
+def _segment_parts(segment):
+    """Return ``(duration, A, B, Sigma, R)`` of a segment given as a dict of floats, exactly."""
+    return (mp.mpf(float(segment['duration'])), as_mp_matrix(segment['A']),
+            as_mp_matrix(segment['B']), as_mp_matrix(segment['Sigma']),
+            None if segment.get('R') is None else as_mp_matrix(segment['R']))
+
+
+class ScheduleReference:
+    """
+    Reference quantities of a piecewise-constant plant at :data:`DPS` digits.
+
+    Parameters
+    ----------
+    segments : list of dict
+        In time order, each with ``duration``, ``A``, ``B``, ``Sigma`` and optionally
+        ``R`` (floats, converted exactly).
+    w, threshold, x0 :
+        The event and the initial mean (floats).
+    sample_time : float, optional
+        dt; the grid is ``j T / N`` with ``N = round(T / dt)``.
+
+    Attributes (``mp`` values): ``F`` (``Psi(T, 0)``), ``V``, ``W`` (each segment's Gramian
+    moved to T by the later segments' exponentials), ``v``, ``m0``, ``w_wc_w``, ``r2``; with
+    a sample time ``steps``, ``chain`` (per step ``(A_d, B_d, Sigma_d, M_step)``), ``V_N``,
+    ``W_zoh``, ``W_discrete``, ``w_wzoh_w``, ``w_wd_w``.
+    """
+
+    def __init__(self, segments, w, threshold=0.0, x0=None, sample_time=None):
+        with mp.workdps(DPS):
+            self.segments = [_segment_parts(segment) for segment in segments]
+            self.horizon = mp.fsum(part[0] for part in self.segments)
+            self.boundaries = [mp.mpf(0)]
+            for part in self.segments:
+                self.boundaries.append(self.boundaries[-1] + part[0])
+            self.w = to_mp_vector(w)
+            n = self.w.rows
+            self.threshold = mp.mpf(float(threshold))
+            self.x0 = mp.matrix(n, 1) if x0 is None else to_mp_vector(x0)
+            self.weights = [effort(B, Sigma, R) for _, _, B, Sigma, R in self.segments]
+            self.F = identity(n)
+            self.V = mp.matrix(n, n)
+            self.W = mp.matrix(n, n)
+            for (duration, A, _, Sigma, _), weight in zip(self.segments, self.weights):
+                step = expm(A, duration)
+                self.V = step * self.V * step.T + gramian(A, Sigma, duration)
+                self.W = step * self.W * step.T + gramian(A, weight[2], duration)
+                self.F = step * self.F
+            self.V, self.W = symmetrize(self.V), symmetrize(self.W)
+            self.v = quadratic(self.w, self.V)
+            self.m0 = (self.w.T * self.F * self.x0)[0, 0]
+            self.w_wc_w = quadratic(self.w, self.W)
+            self.r2 = self.w_wc_w / self.v
+            self.sample_time = None
+            if sample_time is not None:
+                self._sample(float(sample_time))
+
+    @property
+    def z0(self):
+        """Model baseline quantile ``(m0 - threshold) / sqrt(v)``."""
+        with mp.workdps(DPS):
+            return (self.m0 - self.threshold) / mp.sqrt(self.v)
+
+    @precise
+    def transition(self, t, s):
+        """Return ``Psi(t, s)`` for ``0 <= s <= t <= T`` (product over the segments between)."""
+        t, s = mp.mpf(float(t)), mp.mpf(float(s))
+        out = identity(self.w.rows)
+        for (_, A, _, _, _), start, end in zip(self.segments, self.boundaries,
+                                               self.boundaries[1:]):
+            length = min(end, t) - max(start, s)
+            if length > 0:
+                out = expm(A, length) * out
+        return out
+
+    @precise
+    def min_energy(self, p1):
+        """Return ``(gap, e_min)`` from the model baseline to p1 (continuous)."""
+        gap = ppf(p1) - self.z0
+        return gap, gap * gap / (2 * self.r2)
+
+    def _pieces(self, start, end):
+        """Return the (segment index, length) sub-intervals of ``[start, end]``."""
+        out = []
+        for index, (low, high) in enumerate(zip(self.boundaries, self.boundaries[1:])):
+            length = min(high, end) - max(low, start)
+            if length > 0:
+                out.append((index, length))
+        return out
+
+    def _sample(self, dt):
+        steps = int(mp.nint(self.horizon / mp.mpf(dt)))
+        dt = self.horizon / steps
+        # A boundary within 1e-9 T of a grid point lies on it (the engine's rule).
+        snapped = []
+        for boundary in self.boundaries:
+            nearest = mp.nint(boundary / dt)
+            snapped.append(nearest * dt if abs(boundary / dt - nearest) <= mp.mpf('1e-9') * steps
+                           else boundary)
+        saved, self.boundaries = self.boundaries, snapped
+        n = self.w.rows
+        cache = {}
+
+        def piece(index, length):
+            key = (index, mp.nstr(length, 40))
+            if key not in cache:
+                _, A, B, Sigma, _ = self.segments[index]
+                cache[key] = (expm(A, length), zoh_input(A, B, length),
+                              gramian(A, Sigma, length))
+            return cache[key]
+
+        self.chain = []
+        for j in range(steps):
+            A_d, B_d, Sigma_d = identity(n), None, mp.matrix(n, n)
+            M_step = None
+            for index, length in self._pieces(j * dt, (j + 1) * dt):
+                E, G, S = piece(index, length)
+                B_d = G if B_d is None else E * B_d + G
+                Sigma_d = E * Sigma_d * E.T + S
+                A_d = E * A_d
+                term = self.weights[index][0] * length
+                M_step = term if M_step is None else M_step + term
+            self.chain.append((A_d, B_d, symmetrize(Sigma_d), symmetrize(M_step)))
+        self.boundaries = saved
+        self.sample_time, self.steps = dt, steps
+        self.V_N = mp.matrix(n, n)
+        self.W_zoh = mp.matrix(n, n)
+        self.W_discrete = mp.matrix(n, n)
+        for A_d, B_d, Sigma_d, M_step in self.chain:
+            M_d = symmetrize(B_d.T * solve(Sigma_d, B_d))
+            Q_zoh = B_d * pinv_psd(M_step)[0] * B_d.T
+            Q_d = B_d * pinv_psd(M_d)[0] * B_d.T
+            self.V_N = A_d * self.V_N * A_d.T + Sigma_d
+            self.W_zoh = A_d * self.W_zoh * A_d.T + Q_zoh
+            self.W_discrete = A_d * self.W_discrete * A_d.T + Q_d
+        self.V_N, self.W_zoh = symmetrize(self.V_N), symmetrize(self.W_zoh)
+        self.W_discrete = symmetrize(self.W_discrete)
+        self.w_wzoh_w = quadratic(self.w, self.W_zoh)
+        self.w_wd_w = quadratic(self.w, self.W_discrete)
