@@ -224,7 +224,7 @@ class Schedule:
 
     @property
     def boundaries(self):
-        """Return ``t_0 = 0 < t_1 < ... < t_K = T`` (exactly rounded partial sums), shape (K+1,)."""
+        """Return ``0 = t_0 < t_1 < ... < t_K = T`` (exactly rounded partial sums), (K+1,)."""
         return np.array([0.0] + [math.fsum(s.duration for s in self.segments[:k + 1])
                                  for k in range(len(self.segments))])
 

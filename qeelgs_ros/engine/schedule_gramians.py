@@ -268,7 +268,7 @@ class SampledSchedule:
 
 class ScheduleGramians:
     """
-    Gramians of one :class:`~qeelgs_ros.engine.schedule.Schedule`, per horizon and sample time.
+    Gramians of one :class:`~qeelgs_ros.engine.schedule.Schedule` per horizon and sample time.
 
     Each segment keeps its own :class:`GramianCache`; :meth:`horizon` and
     :meth:`sampled` compose their entries.  A one-segment schedule returns the
@@ -354,14 +354,15 @@ class ScheduleGramians:
 
     def _build_sampled(self, horizon, sample_time):
         if abs(horizon - self.schedule.horizon) > STEP_RTOL * self.schedule.horizon:
-            raise ModelError('horizon', f'{horizon!r} is not the schedule\'s horizon '
+            raise ModelError('horizon', f"{horizon!r} is not the schedule's horizon "
                              f'{self.schedule.horizon!r}: sampled figures need the whole '
                              'schedule')
         steps = steps_for(horizon, sample_time)
         if len(self.schedule) == 1:
             grams = self._segment_call(0, 'sampled', horizon, sample_time)
             item = RunItem(segment=0, start=0, count=steps, gramians=grams,
-                           effort=self.segment_caches[0].effort, after=np.eye(self.schedule.state_dim))
+                           effort=self.segment_caches[0].effort,
+                           after=np.eye(self.schedule.state_dim))
             return SampledSchedule(steps=steps, sample_time=horizon / steps, items=(item,),
                                    V_N_factor=grams.V_N_factor,
                                    W_zoh_factor=grams.W_zoh_factor,
@@ -448,9 +449,9 @@ class ScheduleGramians:
                                          sigma_root=sigma, input_error=B_error)
         except NumericalLimitError as error:
             raise NumericalLimitError('sample_time', error.reason) from None
-        fields = dict(A_d=transition.matrix, B_d=B_d, B_d_error=B_error, Sigma_d_factor=sigma,
-                      zoh_weight_root=zoh_root, gain_zoh=gain, zoh_factor=zoh_factor,
-                      chain_effort=chain_effort)
+        fields = {'A_d': transition.matrix, 'B_d': B_d, 'B_d_error': B_error,
+                  'Sigma_d_factor': sigma, 'zoh_weight_root': zoh_root, 'gain_zoh': gain,
+                  'zoh_factor': zoh_factor, 'chain_effort': chain_effort}
         return transition, (sigma, zoh_factor, chain_effort.root), fields, count - 1
 
 
@@ -559,8 +560,11 @@ def schedule_control(grams, cache, w, beta):
     grams : HorizonGramians
         Of :meth:`ScheduleGramians.horizon` (for ``w^T W_c w``).
     cache : ScheduleGramians
+        The schedule's Gramians (its segments' transitions and gains).
     w : ndarray, shape (n,)
+        Event normal.
     beta : float
+        Gain of the filter (``z_gap sqrt(v) / (w^T W_c w)`` for the optimum).
 
     """
     schedule = cache.schedule
@@ -591,12 +595,15 @@ def sampled_zoh_sequence(sampled, w, shift, w_gram_w, metric='zoh'):
     Parameters
     ----------
     sampled : SampledSchedule
+        The time-varying chain.
     w : ndarray, shape (n,)
+        Event normal.
     shift : float
         Required terminal mean shift delta.
     w_gram_w : float
         ``w^T W w`` of the metric's Gramian.
     metric : {'zoh', 'discrete'}
+        The energy the sequence minimizes.
 
     Returns
     -------
@@ -633,4 +640,3 @@ def sampled_zoh_sequence(sampled, w, shift, w_gram_w, metric='zoh'):
         energies.append(energy)
         shifts.append(realized)
     return np.vstack(rows), math.fsum(energies), math.fsum(shifts)
-

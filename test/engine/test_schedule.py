@@ -17,19 +17,19 @@ SIGMA = [[0.04, 0.0], [0.0, 0.25]]
 
 def coast(duration=0.6, name='coast', **changes):
     """Return a valid two-state segment with some fields changed."""
-    fields = dict(A=A, B=B, Sigma=SIGMA)
+    fields = {'A': A, 'B': B, 'Sigma': SIGMA}
     fields.update(changes)
     return Segment.create(name, duration, **fields)
 
 
 @pytest.mark.parametrize('changes, field, words', [
-    (dict(A=[[0.0, 1.0], [0.0]]), 'system.coast.A', ''),
-    (dict(A=[[0.0, float('nan')], [0.0, 1.0]]), 'system.coast.A', ''),
-    (dict(B=[1.0, 2.0, 3.0]), 'system.coast.B', 'n*m'),
-    (dict(Sigma=[[1.0, 0.0], [0.0, -1.0]]), 'system.coast.Sigma', 'positive definite'),
-    (dict(Sigma=[[1.0, 0.5], [0.0, 1.0]]), 'system.coast.Sigma', 'symmetric'),
-    (dict(R=[[-1.0]]), 'system.coast.R', 'positive definite'),
-    (dict(R=[[1.0, 0.0], [0.0, 1.0]]), 'system.coast.R', ''),
+    ({'A': [[0.0, 1.0], [0.0]]}, 'system.coast.A', ''),
+    ({'A': [[0.0, float('nan')], [0.0, 1.0]]}, 'system.coast.A', ''),
+    ({'B': [1.0, 2.0, 3.0]}, 'system.coast.B', 'n*m'),
+    ({'Sigma': [[1.0, 0.0], [0.0, -1.0]]}, 'system.coast.Sigma', 'positive definite'),
+    ({'Sigma': [[1.0, 0.5], [0.0, 1.0]]}, 'system.coast.Sigma', 'symmetric'),
+    ({'R': [[-1.0]]}, 'system.coast.R', 'positive definite'),
+    ({'R': [[1.0, 0.0], [0.0, 1.0]]}, 'system.coast.R', ''),
 ])
 def test_segment_fields_are_named(changes, field, words):
     with pytest.raises(ModelError) as caught:
@@ -112,8 +112,8 @@ def test_equality_and_hash_follow_the_arrays_bitwise():
     second = Schedule.create([coast(), coast(0.9, 'brake', A=[[0.0, 1.0], [1.5, -0.5]])])
     assert first == second and hash(first) == hash(second)
     assert first.key == second.key
-    nudged = Schedule.create([coast(), coast(0.9, 'brake', A=[[0.0, 1.0],
-                                                             [1.5, np.nextafter(-0.5, 0)]])])
+    nudged_A = [[0.0, 1.0], [1.5, np.nextafter(-0.5, 0)]]
+    nudged = Schedule.create([coast(), coast(0.9, 'brake', A=nudged_A)])
     assert nudged != first and nudged.key != first.key
     renamed = Schedule.create([coast(name='glide'),
                                coast(0.9, 'brake', A=[[0.0, 1.0], [1.5, -0.5]])])

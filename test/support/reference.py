@@ -746,6 +746,11 @@ class ScheduleReference:
     """
     Reference quantities of a piecewise-constant plant at :data:`DPS` digits.
 
+    Attributes (``mp`` values): ``F`` (``Psi(T, 0)``), ``V``, ``W`` (each segment's Gramian
+    moved to T by the later segments' exponentials), ``v``, ``m0``, ``w_wc_w``, ``r2``; with
+    a sample time ``steps``, ``chain`` (per step ``(A_d, B_d, Sigma_d, M_step)``), ``V_N``,
+    ``W_zoh``, ``W_discrete``, ``w_wzoh_w``, ``w_wd_w``.
+
     Parameters
     ----------
     segments : list of dict
@@ -756,10 +761,6 @@ class ScheduleReference:
     sample_time : float, optional
         dt; the grid is ``j T / N`` with ``N = round(T / dt)``.
 
-    Attributes (``mp`` values): ``F`` (``Psi(T, 0)``), ``V``, ``W`` (each segment's Gramian
-    moved to T by the later segments' exponentials), ``v``, ``m0``, ``w_wc_w``, ``r2``; with
-    a sample time ``steps``, ``chain`` (per step ``(A_d, B_d, Sigma_d, M_step)``), ``V_N``,
-    ``W_zoh``, ``W_discrete``, ``w_wzoh_w``, ``w_wd_w``.
     """
 
     def __init__(self, segments, w, threshold=0.0, x0=None, sample_time=None):

@@ -1,0 +1,354 @@
+"""
+Gramians of piecewise-constant plants against 50-digit references and their own properties.
+
+The references (``support.reference.ScheduleReference``) build the sampled
+chain step by step from the definition and sum it plainly; the engine composes
+segment Gramians summed by doubling.  Also: a one-segment schedule is the
+constant plant bit for bit, splitting a constant segment changes nothing, and
+simulated paths have the composed terminal variance and mean shift.
+"""
+
+import functools
+import math
+
+from mpmath import mp
+import numpy as np
+import pytest
+from qeelgs_ros.engine import Model, ModelError, NumericalLimitError
+from qeelgs_ros.engine.cache import GramianCache
+from qeelgs_ros.engine.equality import min_energy, Probability, quantile_gap
+from qeelgs_ros.engine.schedule import Schedule, Segment
+from qeelgs_ros.engine.schedule_gramians import (grid_plan, RunItem, sampled_zoh_sequence,
+                                                 schedule_control, ScheduleGramians,
+                                                 StraddleItem)
+from qeelgs_ros.engine.terminal import terminal_statistics
+from qeelgs_ros.simulation.schedule_simulator import simulate_schedule
+import scipy.linalg
+import support.reference as mpr
+
+#: Largest relative error of a form, a ratio or an energy against the reference.
+TIGHT = 1e-12
+#: Largest relative change from splitting a constant segment into pieces.
+SPLIT = 1e-13
+
+
+def segment(name, duration, A, B, Sigma, R=None):
+    """Return the fields of one segment as a dict."""
+    return {'name': name, 'duration': duration, 'A': A, 'B': B, 'Sigma': Sigma, 'R': R}
+
+
+#: Two segments, the second unstable (eigenvalues 1 and -1.5).
+TWO = [
+    segment('coast', 0.6, A=[[0.0, 1.0], [0.0, -0.2]], B=[[0.0], [1.0]],
+            Sigma=[[0.04, 0.0], [0.0, 0.25]]),
+    segment('brake', 0.9, A=[[0.0, 1.0], [1.5, -0.5]], B=[[0.0], [2.0]],
+            Sigma=[[0.01, 0.0], [0.0, 0.5]]),
+]
+#: Three segments with two inputs: a stable coupled one, an unstable one with an
+#: explicit effort weight R, a third-order chain whose B differs again.
+THREE = [
+    segment('climb', 0.4, A=[[-0.5, 1.0, 0.0], [0.0, -1.0, 0.5], [0.2, 0.0, -2.0]],
+            B=[[1.0, 0.0], [0.0, 1.0], [0.5, 0.0]],
+            Sigma=[[0.2, 0.05, 0.0], [0.05, 0.1, 0.0], [0.0, 0.0, 0.3]]),
+    segment('gust', 0.5, A=[[0.8, 0.3, 0.0], [0.0, -0.4, 1.0], [0.0, 0.0, 0.5]],
+            B=[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]],
+            Sigma=[[0.1, 0.0, 0.0], [0.0, 0.2, 0.0], [0.0, 0.0, 0.05]],
+            R=[[2.0, 0.3], [0.3, 1.0]]),
+    segment('land', 0.35, A=[[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-1.0, -2.0, -2.0]],
+            B=[[0.0, 0.0], [0.0, 1.0], [1.0, 0.0]],
+            Sigma=[[0.05, 0.0, 0.0], [0.0, 0.05, 0.0], [0.0, 0.0, 0.2]]),
+]
+PLANTS = {'two': TWO, 'three': THREE}
+DIRECTIONS = {'two': [[1.0, 0.0], [0.3, -1.0]], 'three': [[1.0, 0.0, 0.0], [0.2, 1.0, -0.7]]}
+#: Sample times: on the boundaries, across them, and longer than a segment.
+GRIDS = {'two': {'aligned': 0.1, 'misaligned': 1.5 / 7},
+         'three': {'aligned': 0.05, 'misaligned': 1.25 / 9, 'coarse': 0.625}}
+CASES = [(plant, grid) for plant, grids in GRIDS.items() for grid in grids]
+
+
+def schedule_of(segments):
+    """Return the engine's Schedule of a list of segment dicts."""
+    return Schedule.create([Segment.create(item['name'], item['duration'], item['A'],
+                                           item['B'], item['Sigma'], item.get('R'))
+                            for item in segments])
+
+
+@functools.lru_cache(maxsize=None)
+def cache_of(plant):
+    """Return the ScheduleGramians of a named plant (shared by the tests)."""
+    return ScheduleGramians(schedule_of(PLANTS[plant]))
+
+
+@functools.lru_cache(maxsize=None)
+def reference(plant, grid=None):
+    """Return the ScheduleReference of a named plant (with a grid's sampled chain)."""
+    dt = None if grid is None else GRIDS[plant][grid]
+    return mpr.ScheduleReference(PLANTS[plant], DIRECTIONS[plant][0], sample_time=dt)
+
+
+def form(matrix, w):
+    """Return ``w^T G w`` of an mp matrix for a float direction."""
+    return mpr.quadratic(mpr.to_mp_vector(w), matrix)
+
+
+@pytest.mark.parametrize('plant', sorted(PLANTS))
+def test_transition_and_gramians_match_the_reference(plant):
+    grams = cache_of(plant).horizon()
+    ref = reference(plant)
+    assert grams.horizon == float(ref.horizon)
+    assert mpr.relative_error(grams.transition, ref.F) <= SPLIT
+    assert mpr.relative_error(grams.V, ref.V) <= TIGHT
+    assert mpr.relative_error(grams.W, ref.W) <= TIGHT
+    for w in DIRECTIONS[plant]:
+        for factor, matrix in ((grams.V_factor, ref.V), (grams.W_factor, ref.W)):
+            value, estimate = factor.form(np.array(w))
+            error = float(mpr.relative_error(value, form(matrix, w)))
+            assert error <= TIGHT
+            assert error <= estimate
+
+
+@pytest.mark.parametrize('plant', sorted(PLANTS))
+def test_r2_and_min_energy_through_terminal_statistics(plant):
+    segments = PLANTS[plant]
+    w = np.array(DIRECTIONS[plant][1])
+    x0 = np.linspace(0.3, -0.2, len(w))
+    first = segments[0]
+    cache = cache_of(plant)
+    horizon = cache.schedule.horizon
+    # The model carries the event and the initial state; the Gramians are the schedule's.
+    model = Model.create(first['A'], first['B'], first['Sigma'], horizon=horizon, w=w,
+                         threshold=0.1, x0=x0)
+    terminal = terminal_statistics(model, cache.horizon(), w, horizon)
+    ref = mpr.ScheduleReference(segments, w, threshold=0.1, x0=x0)
+    r2_error = float(mpr.relative_error(terminal.r2, ref.r2))
+    assert r2_error <= TIGHT and r2_error <= terminal.r2_error
+    assert abs(terminal.z0 - float(ref.z0)) <= max(terminal.z0_error, 1e-15)
+    gap = quantile_gap(Probability.from_z(terminal.z0), Probability.from_p(0.9))
+    reference_gap, reference_energy = ref.min_energy(0.9)
+    assert mpr.relative_error(gap, reference_gap) <= 1e-12
+    assert mpr.relative_error(min_energy(gap, terminal.r2), reference_energy) <= TIGHT
+
+
+@pytest.mark.parametrize('plant, grid', CASES)
+def test_sampled_gramians_match_the_reference(plant, grid):
+    cache = cache_of(plant)
+    dt = GRIDS[plant][grid]
+    sampled = cache.sampled(cache.schedule.horizon, dt)
+    ref = reference(plant, grid)
+    assert sampled.steps == ref.steps
+    straddles = [item for item in sampled.items if isinstance(item, StraddleItem)]
+    assert bool(straddles) == (grid != 'aligned')
+    assert sum(item.count for item in sampled.items) == sampled.steps
+    for name, matrix in (('V_N', ref.V_N), ('W_zoh', ref.W_zoh),
+                         ('W_discrete', ref.W_discrete)):
+        factor = getattr(sampled, f'{name}_factor')
+        assert mpr.relative_error(factor.matrix, matrix) <= TIGHT, name
+        for w in DIRECTIONS[plant]:
+            value, estimate = factor.form(np.array(w))
+            error = float(mpr.relative_error(value, form(matrix, w)))
+            assert error <= TIGHT and error <= estimate, (name, w)
+    # V_N is V_T: the chain's noise is exact.
+    assert mpr.relative_error(sampled.V_N, reference(plant).V) <= TIGHT
+
+
+def test_a_coarse_step_holds_several_segments():
+    sampled = cache_of('three').sampled(1.25, 0.625)
+    assert [item.pieces for item in sampled.items] == [
+        ((0, 0.4), (1, pytest.approx(0.225, rel=1e-14))),
+        ((1, pytest.approx(0.275, rel=1e-14)), (2, pytest.approx(0.35, rel=1e-14)))]
+
+
+def test_grid_plan_snaps_boundaries_within_the_step_tolerance():
+    boundaries = [0.0, 0.3, 0.3 + 1e-12, 1.0]
+    plan = grid_plan(boundaries, 10)
+    assert plan[0] == ('run', 0, 0, 3)
+    assert all(entry[0] == 'run' for entry in plan)
+    assert sum(entry[3] for entry in plan) == 10
+    assert grid_plan([0.0, 0.35, 1.0], 10)[1] == ('straddle', 3,
+                                                  ((0, pytest.approx(0.05)),
+                                                   (1, pytest.approx(0.05))))
+
+
+@pytest.mark.parametrize('R', [None, [[2.5]]])
+def test_one_segment_schedule_is_the_constant_plant_bit_for_bit(R):
+    model = Model.create(TWO[1]['A'], TWO[1]['B'], TWO[1]['Sigma'], horizon=1.5, w=[1.0, 0.0],
+                         R=R, sample_time=0.1)
+    plain, scheduled = GramianCache(model), ScheduleGramians(Schedule.from_model(model))
+    first, second = plain.horizon(1.5), scheduled.horizon()
+    assert np.array_equal(first.transition, second.transition)
+    for name in ('V_factor', 'W_factor', 'W_factor_input'):
+        for part in ('root', 'row_error'):
+            assert np.array_equal(getattr(getattr(first, name), part),
+                                  getattr(getattr(second, name), part))
+    assert first.doublings == second.doublings
+    for (v1, w1), (v2, w2) in zip(first.perturbed, second.perturbed):
+        assert np.array_equal(v1.root, v2.root) and np.array_equal(w1.root, w2.root)
+    one, two = plain.sampled(1.5, 0.1), scheduled.sampled(1.5, 0.1)
+    for name in ('V_N_factor', 'W_zoh_factor', 'W_discrete_factor'):
+        assert np.array_equal(getattr(one, name).root, getattr(two, name).root)
+        assert np.array_equal(getattr(one, name).row_error, getattr(two, name).row_error)
+    w = np.array([0.4, 1.0])
+    a, b = (terminal_statistics(model, grams, w, 1.5) for grams in (first, second))
+    assert (a.r2, a.r2_error, a.z0) == (b.r2, b.r2_error, b.z0)
+
+
+def deviation(value, expected):
+    """Return ``||value - expected||_F / ||expected||_F`` of two float arrays."""
+    return float(np.linalg.norm(value - expected) / np.linalg.norm(expected))
+
+
+def split(segment, fractions):
+    """Return the segment dict cut into pieces of these fractions of its duration."""
+    return [dict(segment, name=f'piece{index}', duration=segment['duration'] * fraction)
+            for index, fraction in enumerate(fractions)]
+
+
+@pytest.mark.parametrize('fractions', [(0.5, 0.5), (0.2, 0.5, 0.3), (0.05,) * 4 + (0.8,),
+                                       (0.13, 0.21, 0.17, 0.09, 0.11, 0.19, 0.1)])
+@pytest.mark.parametrize('plant', ['two', 'three'])
+def test_splitting_a_constant_segment_changes_nothing(plant, fractions):
+    segment = dict(PLANTS[plant][1], duration=1.2)
+    model = Model.create(segment['A'], segment['B'], segment['Sigma'], horizon=1.2,
+                         w=np.eye(len(segment['A']))[0], R=segment.get('R'))
+    plain = GramianCache(model)
+    pieces = schedule_of(split(segment, fractions))
+    cache = ScheduleGramians(pieces)
+    horizon = pieces.horizon
+    assert abs(horizon - 1.2) <= 4e-16
+    whole, composed = plain.horizon(horizon), cache.horizon()
+    assert deviation(composed.transition, whole.transition) <= SPLIT
+    for name in ('V', 'W'):
+        assert deviation(getattr(composed, name), getattr(whole, name)) <= SPLIT
+    # 0.15 and 1.2 / 7: the pieces' boundaries fall on the grid or across it.
+    for dt in (0.15, horizon / 7):
+        one, many = plain.sampled(horizon, dt), cache.sampled(horizon, dt)
+        for name in ('V_N', 'W_zoh', 'W_discrete'):
+            assert deviation(getattr(many, name), getattr(one, name)) <= SPLIT, name
+
+
+@pytest.mark.parametrize('plant, grid', [('two', 'misaligned'), ('three', 'misaligned'),
+                                         ('three', 'coarse')])
+@pytest.mark.parametrize('metric', ['zoh', 'discrete'])
+def test_sampled_sequences_reach_the_shift_at_the_metric_energy(plant, grid, metric):
+    cache = cache_of(plant)
+    sampled = cache.sampled(cache.schedule.horizon, GRIDS[plant][grid])
+    ref = reference(plant, grid)
+    w = np.array(DIRECTIONS[plant][0])
+    gram = ref.w_wzoh_w if metric == 'zoh' else ref.w_wd_w
+    factor = sampled.W_zoh_factor if metric == 'zoh' else sampled.W_discrete_factor
+    u, energy, realized = sampled_zoh_sequence(sampled, w, 0.8, factor.form(w)[0], metric)
+    assert u.shape == (sampled.steps, cache.schedule.input_dim)
+    assert abs(realized - 0.8) <= 1e-13
+    with mp.workdps(mpr.DPS):
+        assert mpr.relative_error(energy, mp.mpf(0.8) ** 2 / (2 * gram)) <= TIGHT
+    # The energy is each step's own weight: the reference chain's M_step (zoh) or M_d.
+    with mp.workdps(mpr.DPS):
+        total = mp.mpf(0)
+        for row, (_, B_d, Sigma_d, M_step) in zip(u, ref.chain):
+            weight = M_step if metric == 'zoh' else B_d.T * mpr.solve(Sigma_d, B_d)
+            total += mpr.quadratic(mpr.to_mp_vector(row), weight) / 2
+    assert mpr.relative_error(energy, total) <= TIGHT
+
+
+def gauss_rule(start, end, count=24):
+    """Return Gauss-Legendre nodes and weights on [start, end]."""
+    nodes, weights = np.polynomial.legendre.leggauss(count)
+    half = 0.5 * (end - start)
+    return start + half * (nodes + 1.0), half * weights
+
+
+@pytest.mark.parametrize('plant', sorted(PLANTS))
+def test_piecewise_matched_filter_energy_and_shift_by_quadrature(plant):
+    cache = cache_of(plant)
+    grams = cache.horizon()
+    w = np.array(DIRECTIONS[plant][1])
+    control = schedule_control(grams, cache, w, beta=1.7)
+    ref = mpr.ScheduleReference(PLANTS[plant], w)
+    energy = shift = 0.0
+    horizon = cache.schedule.horizon
+    for segment, start, end, effort in zip(cache.schedule.segments, cache.schedule.boundaries,
+                                           cache.schedule.boundaries[1:],
+                                           [c.effort for c in cache.segment_caches]):
+        times, weights = gauss_rule(start, end)
+        u = control.at(times)
+        energy += 0.5 * float(np.einsum('k,ki,ij,kj->', weights, u, effort.weight, u))
+        for t, c, row in zip(times, weights, u):
+            # Psi(T, t) from the definition: the exponentials of the segments after t.
+            psi = np.eye(len(w))
+            for later, low, high in zip(cache.schedule.segments, cache.schedule.boundaries,
+                                        cache.schedule.boundaries[1:]):
+                length = min(high, horizon) - max(low, t)
+                if length > 0.0:
+                    psi = scipy.linalg.expm(later.A * length) @ psi
+            shift += c * float(w @ psi @ segment.B @ row)
+    with mp.workdps(mpr.DPS):
+        assert mpr.relative_error(energy, mp.mpf(1.7) ** 2 * ref.w_wc_w / 2) <= 1e-11
+        assert mpr.relative_error(shift, mp.mpf(1.7) * ref.w_wc_w) <= 1e-11
+    assert control.shift == pytest.approx(1.7 * grams.W_factor.form(w)[0], rel=1e-15)
+
+
+def test_prefix_horizon_is_the_cut_schedule():
+    cache = cache_of('two')
+    grams = cache.horizon(1.0)
+    cut = [TWO[0], dict(TWO[1], duration=0.4)]
+    ref = mpr.ScheduleReference(cut, DIRECTIONS['two'][0])
+    assert mpr.relative_error(grams.V, ref.V) <= TIGHT
+    assert mpr.relative_error(grams.W, ref.W) <= TIGHT
+    with pytest.raises(ModelError) as caught:
+        cache.horizon(2.0)
+    assert caught.value.field == 'horizon'
+    with pytest.raises(ModelError) as caught:
+        cache.sampled(1.0, 0.1)
+    assert caught.value.field == 'horizon'
+
+
+def test_an_overflowing_segment_is_refused_with_its_field():
+    burst = dict(TWO[1], name='burst', A=[[40.0, 0.0], [0.0, 40.0]], duration=30.0)
+    schedule = schedule_of([TWO[0], burst])
+    with pytest.raises(NumericalLimitError) as caught:
+        ScheduleGramians(schedule).horizon()
+    assert caught.value.field == 'system.burst.duration'
+    assert 'overflow' in caught.value.reason
+
+
+def test_run_items_carry_their_segment_chain():
+    sampled = cache_of('two').sampled(1.5, 1.5 / 7)
+    runs = [item for item in sampled.items if isinstance(item, RunItem)]
+    assert [item.segment for item in runs] == [0, 1]
+    for item in runs:
+        segment = cache_of('two').schedule.segments[item.segment]
+        expected = scipy.linalg.expm(segment.A * sampled.sample_time)
+        assert np.allclose(item.A_d, expected, rtol=1e-13, atol=0)
+    assert np.array_equal(sampled.items[-1].after, np.eye(2))
+
+
+# -- Monte Carlo -------------------------------------------------------------------------
+
+#: Paths of the Monte Carlo checks, and the largest accepted deviation in standard errors.
+PATHS, Z_LIMIT = 40_000, 4.5
+
+
+def test_simulated_terminal_variance_and_mean_shift_match_the_composition():
+    cache = cache_of('two')
+    schedule = cache.schedule
+    grams = cache.horizon()
+    w = np.array([1.0, 0.4])
+    x0 = np.array([0.2, -0.1])
+    variance = grams.V_factor.form(w)[0]
+    controllability = grams.W_factor.form(w)[0]
+    target_shift = 1.1 * math.sqrt(variance)
+    control = schedule_control(grams, cache, w, beta=target_shift / controllability)
+    mean0 = float(w @ grams.transition @ x0)
+    free = simulate_schedule(schedule, PATHS, seed=11, x0=x0, max_step=0.003) @ w
+    driven = simulate_schedule(schedule, PATHS, seed=12, control=control, x0=x0,
+                               max_step=0.003) @ w
+    variance_se = variance * math.sqrt(2.0 / (PATHS - 1))
+    assert abs(free.var(ddof=1) - variance) <= Z_LIMIT * variance_se
+    assert abs(driven.var(ddof=1) - variance) <= Z_LIMIT * variance_se
+    mean_se = math.sqrt(variance / PATHS)
+    assert abs(free.mean() - mean0) <= Z_LIMIT * mean_se
+    assert abs(driven.mean() - mean0 - target_shift) <= Z_LIMIT * mean_se
+    # The check can fail: the first segment's plant on the whole horizon has another variance.
+    first = schedule.segments[0]
+    constant = GramianCache(first.plant).horizon(schedule.horizon).V_factor.form(w)[0]
+    assert abs(constant - variance) > 20 * variance_se
