@@ -352,3 +352,36 @@ def test_simulated_terminal_variance_and_mean_shift_match_the_composition():
     first = schedule.segments[0]
     constant = GramianCache(first.plant).horizon(schedule.horizon).V_factor.form(w)[0]
     assert abs(constant - variance) > 20 * variance_se
+
+
+@pytest.mark.parametrize('plant', sorted(PLANTS))
+def test_the_perturbation_experiment_composes_perturbed_segments(plant):
+    grams = cache_of(plant).horizon()
+    ref = reference(plant)
+    runs = grams.perturbed
+    assert len(runs) == 3
+    w = np.array(DIRECTIONS[plant][1])
+    ratio = float(form(ref.W, w) / form(ref.V, w))
+    changes = []
+    for V, W in runs:
+        moved = W.form(w)[0] / V.form(w)[0]
+        changes.append(abs(moved / ratio - 1.0))
+    # Rounding-level moves: nonzero, and far inside the ratio's bound.
+    assert 0.0 < max(changes) <= 1e-13
+    assert max(changes) <= grams.W_factor.form(w)[1] + grams.V_factor.form(w)[1]
+
+
+@pytest.mark.parametrize('duration', [3.0, 15.0])
+def test_a_long_unstable_segment_keeps_r2_within_its_estimate(duration):
+    # e^{15} of the unstable mode: the ratio's bound exceeds 1e-12, the experiment measures it.
+    segments = [TWO[0], dict(TWO[1], duration=duration),
+                dict(TWO[0], name='glide', duration=2.0)]
+    grams = ScheduleGramians(schedule_of(segments)).horizon()
+    w = np.array([0.3, -1.0])
+    model = Model.create(TWO[0]['A'], TWO[0]['B'], TWO[0]['Sigma'], horizon=grams.horizon,
+                         w=w)
+    terminal = terminal_statistics(model, grams, w, grams.horizon)
+    ref = mpr.ScheduleReference(segments, w)
+    error = float(mpr.relative_error(terminal.r2, ref.r2))
+    assert error <= TIGHT and error <= terminal.r2_error
+    assert mpr.relative_error(grams.V, ref.V) <= TIGHT
