@@ -149,6 +149,17 @@ def test_sampled_gramians_match_the_reference(plant, grid):
             assert error <= TIGHT and error <= estimate, (name, w)
     # V_N is V_T: the chain's noise is exact.
     assert mpr.relative_error(sampled.V_N, reference(plant).V) <= TIGHT
+    # The sampled R^2 of both metrics as the solver forms them, from the continuous terminal.
+    w = np.array(DIRECTIONS[plant][0])
+    first = PLANTS[plant][0]
+    model = Model.create(first['A'], first['B'], first['Sigma'], horizon=cache.schedule.horizon,
+                         w=w)
+    terminal = terminal_statistics(model, cache.horizon(), w, cache.schedule.horizon)
+    for metric, factor, gram in (('zoh', sampled.W_zoh_factor, ref.w_wzoh_w),
+                                 ('discrete', sampled.W_discrete_factor, ref.w_wd_w)):
+        ratio = terminal.sampled_ratio(factor, metric, dt)
+        error = float(mpr.relative_error(ratio.r2, gram / ref.v))
+        assert error <= TIGHT and error <= ratio.rel_error, metric
 
 
 def test_a_coarse_step_holds_several_segments():
@@ -336,9 +347,12 @@ def test_simulated_terminal_variance_and_mean_shift_match_the_composition():
     x0 = np.array([0.2, -0.1])
     variance = grams.V_factor.form(w)[0]
     controllability = grams.W_factor.form(w)[0]
-    target_shift = 1.1 * math.sqrt(variance)
-    control = schedule_control(grams, cache, w, beta=target_shift / controllability)
     mean0 = float(w @ grams.transition @ x0)
+    # The event {w^T X_T >= a} from p0 = Phi(-0.5) to p1 = 0.9: the optimal shift.
+    threshold = mean0 + 0.5 * math.sqrt(variance)
+    start, target = Probability.from_z(-0.5), Probability.from_p(0.9)
+    shift = quantile_gap(start, target) * math.sqrt(variance)
+    control = schedule_control(grams, cache, w, beta=shift / controllability)
     free = simulate_schedule(schedule, PATHS, seed=11, x0=x0, max_step=0.003) @ w
     driven = simulate_schedule(schedule, PATHS, seed=12, control=control, x0=x0,
                                max_step=0.003) @ w
@@ -347,7 +361,11 @@ def test_simulated_terminal_variance_and_mean_shift_match_the_composition():
     assert abs(driven.var(ddof=1) - variance) <= Z_LIMIT * variance_se
     mean_se = math.sqrt(variance / PATHS)
     assert abs(free.mean() - mean0) <= Z_LIMIT * mean_se
-    assert abs(driven.mean() - mean0 - target_shift) <= Z_LIMIT * mean_se
+    assert abs(driven.mean() - mean0 - shift) <= Z_LIMIT * mean_se
+    for values, probability in ((free, start.p), (driven, target.p)):
+        hits = float(np.mean(values >= threshold))
+        assert abs(hits - probability) <= Z_LIMIT * math.sqrt(probability * (1 - probability)
+                                                              / PATHS)
     # The check can fail: the first segment's plant on the whole horizon has another variance.
     first = schedule.segments[0]
     constant = GramianCache(first.plant).horizon(schedule.horizon).V_factor.form(w)[0]
