@@ -20,6 +20,7 @@ import re
 import numpy as np
 
 from .errors import ModelError
+from .feedback_memo import array_key
 from .model import Model, STEP_RTOL
 
 __all__ = ['MAX_SEGMENTS', 'Schedule', 'Segment', 'SEGMENT_NAME']
@@ -47,8 +48,12 @@ def segment_fields(name):
         raise type(error)(f'system.{name}.{part}', error.reason) from None
 
 
-def _array_key(array):
-    return None if array is None else (array.shape, array.tobytes())
+def _plant_field(name, doc):
+    """Return a property reading the field ``name`` of the segment's plant."""
+    def field(self):
+        return getattr(self.plant, name)
+    field.__doc__ = doc
+    return property(field)
 
 
 @dataclass(frozen=True, eq=False)
@@ -64,14 +69,8 @@ class Segment:
         The segment's name (a parameter-name component, e.g. ``coast``).
     duration : float
         Its length d > 0 [s].
-    A : ndarray, shape (n, n)
-        Drift matrix [1/s].
-    B : ndarray, shape (n, m)
-        Input matrix.
-    Sigma : ndarray, shape (n, n)
-        Diffusion covariance rate, SPD [x^2/s].
-    R : ndarray, shape (m, m) or None
-        Effort weight replacing ``B^T Sigma^-1 B`` on this segment (SPD).
+    A, B, Sigma, R : ndarray or None
+        The segment's matrices, as the attributes of :class:`Model` of the same names.
     plant : Model
         The segment as a constant plant on ``[0, duration]`` (its Gramians are
         those of :class:`~qeelgs_ros.engine.cache.GramianCache`).
@@ -113,31 +112,15 @@ class Segment:
         """Return the segment of a constant plant on its whole horizon."""
         return cls.create(name, model.horizon, model.A, model.B, model.Sigma, model.R)
 
-    @property
-    def A(self):
-        """Return the drift matrix, shape (n, n)."""
-        return self.plant.A
-
-    @property
-    def B(self):
-        """Return the input matrix, shape (n, m)."""
-        return self.plant.B
-
-    @property
-    def Sigma(self):
-        """Return the diffusion covariance rate, shape (n, n)."""
-        return self.plant.Sigma
-
-    @property
-    def R(self):
-        """Return the effort weight, shape (m, m), or None."""
-        return self.plant.R
+    A = _plant_field('A', 'Return the drift matrix, shape (n, n).')
+    B = _plant_field('B', 'Return the input matrix, shape (n, m).')
+    Sigma = _plant_field('Sigma', 'Return the diffusion covariance rate, shape (n, n).')
+    R = _plant_field('R', 'Return the effort weight, shape (m, m), or None.')
 
     @property
     def key(self):
         """Return a hashable key of the duration and the arrays (bitwise)."""
-        return (self.duration, _array_key(self.A), _array_key(self.B), _array_key(self.Sigma),
-                _array_key(self.R))
+        return array_key(self.duration, self.A, self.B, self.Sigma, self.R)
 
     def with_duration(self, duration):
         """Return the same segment with another (validated) duration."""

@@ -23,17 +23,16 @@ quantities, and :class:`SampledSchedule` (the factors of
 for the sampled ones.  ``docs/segments.md`` gives the mathematics.
 """
 
-from collections import OrderedDict
 from dataclasses import dataclass
 import math
-import threading
 
 import numpy as np
 
-from .cache import GramianCache, HorizonGramians, PERTURBATION_RUNS, SampledGramians
+from .cache import _dense, GramianCache, HorizonGramians, PERTURBATION_RUNS, SampledGramians
 from .control import ContinuousControl, effort_factor, EffortFactor, input_rank, zoh_sequence
 from .discretize import discretize_zoh
 from .errors import ModelError, NumericalLimitError
+from .feedback_memo import Memo
 from .gramians import _jitter, _join, _Transition, doublings, Factor
 from .model import STEP_RTOL, steps_for
 from .schedule import segment_fields
@@ -247,20 +246,9 @@ class SampledSchedule:
     W_discrete_factor: Factor
     doublings: int
 
-    @property
-    def V_N(self):
-        """``V_N``, shape (n, n)."""
-        return self.V_N_factor.matrix
-
-    @property
-    def W_zoh(self):
-        """``W_zoh``, shape (n, n)."""
-        return self.W_zoh_factor.matrix
-
-    @property
-    def W_discrete(self):
-        """``W_discrete``, shape (n, n)."""
-        return self.W_discrete_factor.matrix
+    V_N = _dense('V_N_factor', '``V_N``, shape (n, n).')
+    W_zoh = _dense('W_zoh_factor', '``W_zoh``, shape (n, n).')
+    W_discrete = _dense('W_discrete_factor', '``W_discrete``, shape (n, n).')
 
 
 # -- the cache ---------------------------------------------------------------------------
@@ -290,23 +278,15 @@ class ScheduleGramians:
             with segment_fields(segment.name):
                 caches.append(GramianCache(segment.plant, size))
         self.segment_caches = tuple(caches)
-        self._size = size
-        self._lock = threading.Lock()
-        self._horizons = OrderedDict()
-        self._sampled = OrderedDict()
+        self._horizons = Memo(size)
+        self._sampled = Memo(size)
 
-    def _lookup(self, table, key, build):
-        with self._lock:
-            entry = table.get(key)
-            if entry is None:
-                with blas_threads_for(self.schedule.state_dim):
-                    entry = build()
-                table[key] = entry
-                if len(table) > self._size:
-                    table.popitem(last=False)
-            else:
-                table.move_to_end(key)
-            return entry
+    def _lookup(self, memo, key, build):
+        entry = memo.peek(key)
+        if entry is None:
+            with blas_threads_for(self.schedule.state_dim):
+                entry = memo.get(key, build)
+        return entry
 
     def horizon(self, horizon=None):
         """:class:`HorizonGramians` on ``[0, horizon]`` (the schedule's T by default)."""
