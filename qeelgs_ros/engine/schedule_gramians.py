@@ -39,9 +39,11 @@ from .schedule import segment_fields
 from .threads import blas_threads_for
 
 __all__ = ['grid_plan', 'RunItem', 'sampled_zoh_sequence', 'schedule_control',
-           'ScheduleControl', 'ScheduleGramians', 'SampledSchedule', 'StraddleItem']
+           'ScheduleControl', 'ScheduleGramians', 'SampledSchedule', 'SNAP_ULPS', 'StraddleItem']
 
 _EPS = float(np.finfo(float).eps)
+#: Roundings (in units of eps times the step index) within which a boundary lies on the grid.
+SNAP_ULPS = 16
 
 
 def _row_norms(matrix):
@@ -95,7 +97,10 @@ def grid_plan(boundaries, steps):
     """
     Split the ZOH grid ``j dt`` (``dt = T / N``) into runs inside segments and straddling steps.
 
-    A boundary within ``STEP_RTOL * T`` of a grid point is taken to lie on it.
+    A boundary within :data:`SNAP_ULPS` roundings of a grid point (``|t / dt - j| <=
+    SNAP_ULPS eps max(1, j)``, the rounding of a sum of durations) is taken to lie
+    on it; any other boundary, however close, makes a straddling step, whose tiny
+    sub-interval is discretized exactly, so moving it costs no accuracy.
 
     Parameters
     ----------
@@ -117,7 +122,7 @@ def grid_plan(boundaries, steps):
     dt = horizon / steps
     position = boundaries / dt
     nearest = np.rint(position)
-    aligned = np.abs(position - nearest) <= STEP_RTOL * steps
+    aligned = np.abs(position - nearest) <= SNAP_ULPS * _EPS * np.maximum(1.0, nearest)
     position = np.where(aligned, nearest, position)
     times = np.where(aligned, nearest * dt, boundaries)
     times[-1] = horizon

@@ -169,15 +169,28 @@ def test_a_coarse_step_holds_several_segments():
         ((1, pytest.approx(0.275, rel=1e-14)), (2, pytest.approx(0.35, rel=1e-14)))]
 
 
-def test_grid_plan_snaps_boundaries_within_the_step_tolerance():
-    boundaries = [0.0, 0.3, 0.3 + 1e-12, 1.0]
-    plan = grid_plan(boundaries, 10)
-    assert plan[0] == ('run', 0, 0, 3)
-    assert all(entry[0] == 'run' for entry in plan)
-    assert sum(entry[3] for entry in plan) == 10
+def test_grid_plan_snaps_only_rounding_and_cuts_every_other_boundary():
+    # 0.1 + 0.2 is 3 steps of 0.1 up to rounding: on the grid.
+    plan = grid_plan([0.0, 0.1 + 0.2, 1.0], 10)
+    assert plan == [('run', 0, 0, 3), ('run', 1, 3, 7)]
+    # 1e-12 after a grid point is a boundary inside step 3, with a 1e-12 s sub-interval.
+    plan = grid_plan([0.0, 0.3, 0.3 + 1e-12, 1.0], 10)
+    pieces = ((1, pytest.approx(1e-12, rel=1e-4)), (2, pytest.approx(0.1)))
+    assert plan[:2] == [('run', 0, 0, 3), ('straddle', 3, pieces)]
+    assert plan[2] == ('run', 2, 4, 6)
     assert grid_plan([0.0, 0.35, 1.0], 10)[1] == ('straddle', 3,
                                                   ((0, pytest.approx(0.05)),
                                                    (1, pytest.approx(0.05))))
+
+
+def test_a_boundary_a_rounding_off_the_grid_changes_nothing():
+    # A sub-interval of 1e-12 s is discretized exactly: the chain equals the aligned one.
+    near = [dict(TWO[0], duration=0.6 + 1e-12), dict(TWO[1], duration=0.9 - 1e-12)]
+    aligned, moved = cache_of('two').sampled(1.5, 0.1), ScheduleGramians(
+        schedule_of(near)).sampled(1.5, 0.1)
+    assert any(isinstance(item, StraddleItem) for item in moved.items)
+    for name in ('V_N', 'W_zoh', 'W_discrete'):
+        assert deviation(getattr(moved, name), getattr(aligned, name)) <= 1e-11, name
 
 
 @pytest.mark.parametrize('R', [None, [[2.5]]])

@@ -828,12 +828,13 @@ class ScheduleReference:
     def _sample(self, dt):
         steps = int(mp.nint(self.horizon / mp.mpf(dt)))
         dt = self.horizon / steps
-        # A boundary within 1e-9 T of a grid point lies on it (the engine's rule).
+        # A boundary within 16 roundings of a grid point lies on it (the engine's rule).
         snapped = []
+        unit = 16 * mp.mpf(2) ** -52
         for boundary in self.boundaries:
             nearest = mp.nint(boundary / dt)
-            snapped.append(nearest * dt if abs(boundary / dt - nearest) <= mp.mpf('1e-9') * steps
-                           else boundary)
+            near = abs(boundary / dt - nearest) <= unit * max(1, nearest)
+            snapped.append(nearest * dt if near else boundary)
         saved, self.boundaries = self.boundaries, snapped
         n = self.w.rows
         cache = {}
