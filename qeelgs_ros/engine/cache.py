@@ -15,6 +15,7 @@ import threading
 from typing import Callable, Optional
 
 import numpy as np
+import scipy.linalg.lapack
 
 from .control import effort_factor, EffortFactor, noise_factor
 from .discretize import Discretization, discretize_zoh
@@ -28,7 +29,8 @@ __all__ = ['GramianCache', 'HorizonGramians', 'MAX_NORM_HORIZON', 'PERTURBATION_
 
 #: Largest ``||A||_1 * T`` accepted (about 40 doublings; beyond, the horizon is meaningless).
 MAX_NORM_HORIZON = 1e12
-#: Runs of the perturbation experiment of :attr:`HorizonGramians.perturbed`.
+#: Runs of the perturbation experiments of :attr:`HorizonGramians.perturbed` and
+#: :attr:`HorizonGramians.input_perturbed`.
 PERTURBATION_RUNS = 3
 _EPS = float(np.finfo(float).eps)
 
@@ -43,6 +45,16 @@ def _dense(name, doc):
         return getattr(self, name).matrix
     matrix.__doc__ = doc
     return cached_property(matrix)
+
+
+def _condition_squared(lower):
+    """Return the square of LAPACK's 1-norm condition estimate of a triangular factor."""
+    if not lower.size:
+        return 1.0
+    reciprocal, info = scipy.linalg.lapack.dtrcon(lower, norm='1', uplo='L')
+    if info != 0 or not reciprocal > 0.0:
+        return math.inf
+    return 1.0 / (reciprocal * reciprocal)
 
 
 def _displaced(factor, generator):
@@ -60,7 +72,8 @@ class HorizonGramians:
     Continuous quantities on ``[0, T]``: ``e^{A T}`` and the factors of ``V_T`` and ``W_c``.
 
     ``V`` and ``W`` are formed from the factors on first use; the queries read
-    the factors.
+    the factors.  ``sigma_condition`` estimates the 2-norm condition number of
+    Sigma (the square of its Cholesky factor's 1-norm condition estimate).
     """
 
     horizon: float
@@ -70,11 +83,22 @@ class HorizonGramians:
     doublings: int
     W_factor_input: Optional[Factor] = None
     experiment: Callable[[], list] = field(default=list, repr=False, compare=False)
+    input_experiment: Callable[[], list] = field(default=list, repr=False, compare=False)
+    sigma_condition: float = 1.0
 
     @cached_property
     def perturbed(self):
         """``(V, W)`` factors recomputed with ``e^{A tau}`` perturbed at rounding level."""
         return self.experiment()
+
+    @cached_property
+    def input_perturbed(self):
+        """
+        ``(V, W)`` factors recomputed from B and Sigma moved by their backward errors.
+
+        Empty with an effort weight R and when B has rank 0 or n.
+        """
+        return self.input_experiment()
 
     V = _dense('V_factor', '``V_T``, shape (n, n).')
     W = _dense('W_factor', '``W_c``, shape (n, n).')
@@ -117,6 +141,7 @@ class GramianCache:
         self.Sigma = model.Sigma
         self.sigma_root = noise_factor(model.Sigma)
         self.effort = effort_factor(model.B, model.Sigma, model.R, sigma_root=self.sigma_root)
+        self.sigma_condition = _condition_squared(self.sigma_root.root)
         self._size = size
         self._lock = threading.Lock()
         self._horizons = OrderedDict()
@@ -174,7 +199,9 @@ class GramianCache:
         grams = HorizonGramians(horizon=horizon, transition=transition, V_factor=V,
                                 W_factor=W, doublings=doublings(self.A, horizon),
                                 W_factor_input=self.effort.root,
-                                experiment=lambda: self._experiment(horizon))
+                                experiment=lambda: self._experiment(horizon),
+                                input_experiment=lambda: self._input_experiment(horizon),
+                                sigma_condition=self.sigma_condition)
         if not np.abs(V.root).max() >= math.sqrt(np.finfo(float).tiny):
             raise NumericalLimitError('horizon', f'{horizon!r} is too short: the terminal '
                                       'covariance V_T underflows')
@@ -190,6 +217,43 @@ class GramianCache:
                 weights = [_displaced(factor, generator)
                            for factor in (self.sigma_root, self.effort.root)]
                 _, pair = gramian_factors(self.A, weights, horizon, perturbation=generator)
+                runs.append(pair)
+        return runs
+
+    def _input_experiment(self, horizon):
+        """
+        Return the Gramian factors of :data:`PERTURBATION_RUNS` runs from moved inputs (seeded).
+
+        Each run moves B by a random matrix of 2-norm ``eps ||B||_2`` (the backward error
+        of the SVD that decides range(B)) and Sigma by a random symmetric matrix bounded by
+        ``eps |L| |L|^T`` (the backward error of its Cholesky factorization), then recomputes
+        the effort factor and both Gramians (every step moved by eps as in
+        :meth:`_experiment`).  The rounding of a nearly dependent B is one such
+        perturbation: how far it moves this direction's forms is what the runs measure,
+        where the effort factor's row bounds hold for the worst direction.
+        """
+        if self.plant.R is not None or self.effort.rank in (0, self.A.shape[0]):
+            # With R the runs would not find R's own error; with rank n, B M^+ B^T = Sigma.
+            return []
+        generator = np.random.default_rng(PERTURBATION_RUNS + 1)
+        scale = _EPS * float(np.linalg.norm(self.B, 2))
+        lower = np.abs(self.sigma_root.root)
+        bound = 0.5 * _EPS * (lower @ lower.T)
+        runs = []
+        with blas_threads_for(self.A.shape[0]), np.errstate(all='ignore'):
+            for _ in range(PERTURBATION_RUNS):
+                noise = generator.standard_normal(self.B.shape)
+                moved = self.B + scale * noise / float(np.linalg.norm(noise, 2))
+                half = generator.standard_normal(self.Sigma.shape)
+                try:
+                    sigma = noise_factor(self.Sigma + bound * (half + half.T))
+                    effort = effort_factor(moved, None, sigma_root=sigma)
+                except (ModelError, NumericalLimitError):
+                    return []
+                if effort.rank != self.effort.rank:
+                    return []
+                _, pair = gramian_factors(self.A, [sigma, effort.root], horizon,
+                                          perturbation=generator)
                 runs.append(pair)
         return runs
 

@@ -216,31 +216,59 @@ def _ratio_error(grams, unit, variance, controllability, variance_error,
     Estimate the relative error of ``u^T W_c u / u^T V_T u``.
 
     The sum of the two forms' bounds when it is small (below
-    :data:`EXPERIMENT_FLOOR`) or when it comes from an effort factor that is
-    itself known only to more than :data:`INPUT_LEVEL`.  Otherwise most of it is rounding that both
-    Gramians share (the transitions are the same, and propagate both factors'
-    errors alike), which cancels partly in the ratio; it is then measured: the
-    Gramians recomputed with every step moved by a random relative eps
-    (:attr:`HorizonGramians.perturbed`), three times the largest change of the
-    ratio.  The smaller of the two is the estimate.
+    :data:`EXPERIMENT_FLOOR`) and Sigma well conditioned (``eps cond(Sigma)``, the
+    Sigma weighting's first-order sensitivity, below it too).  Otherwise the error is
+    measured for this
+    direction, by recomputing the Gramians from perturbed inputs, and the
+    estimate is three times the largest change of the ratio over the runs:
+
+    * without an effort weight R, from B and Sigma moved by their backward
+      errors (:attr:`HorizonGramians.input_perturbed`).  The effort factor of a
+      nearly dependent B is known to ``eps cond(B)`` only, and with an
+      ill-conditioned Sigma its Sigma-weighted projection moves with Sigma's
+      rounding; how far either moves ``u^T W_c u`` depends on u, where the row
+      bounds hold for the worst direction (and do not cover the Sigma weighting),
+      so the measured change is the estimate;
+    * with R, with every step and the factors' rows moved at rounding level
+      (:attr:`HorizonGramians.perturbed`), the smaller of it and the bound; the
+      bound stands when R's factor is itself known only to more than
+      :data:`INPUT_LEVEL` (one fixed error, which the runs would not find).
     """
     total = variance_error + controllability_error
-    if not (controllability > 0.0 and math.isfinite(total)) or total <= EXPERIMENT_FLOOR:
+    if not (controllability > 0.0 and math.isfinite(total)):
+        return total
+    ratio = controllability / variance
+    # The projection's first-order sensitivity to Sigma's rounding, which the bound leaves out.
+    weighting = _EPS * grams.sigma_condition
+    runs = grams.input_perturbed if max(total, weighting) > EXPERIMENT_FLOOR else []
+    if runs:
+        measured = _measured_change(runs, unit, ratio)
+        return total if measured is None else measured
+    if total <= EXPERIMENT_FLOOR:
         return total
     weight = grams.W_factor_input
     if weight is not None and weight.root.size:
-        # An effort factor known only to eps cond(B) (nearly dependent inputs) is one fixed
-        # error, not a random one: the experiment would not find it, the bound stands.
         rows = np.linalg.norm(weight.root, axis=1)
         level = float(np.max(np.divide(weight.row_error, rows, out=np.zeros_like(rows),
                                        where=rows > 0.0)))
         if level > INPUT_LEVEL:
             return total
-    ratio = controllability / variance
+    measured = _measured_change(grams.perturbed, unit, ratio)
+    return total if measured is None else min(total, measured)
+
+
+def _measured_change(runs, unit, ratio):
+    """
+    Return three times the largest relative change of the ratio over the perturbed runs.
+
+    None when there is no run or a run does not resolve the forms.
+    """
+    if not runs:
+        return None
     changes = [0.0]
-    for V, W in grams.perturbed:
+    for V, W in runs:
         other_v, other_w = V.form(unit)[0], W.form(unit)[0]
         if not (other_v > 0.0 and math.isfinite(other_w)):
-            return total
+            return None
         changes.append(abs(other_w / other_v / ratio - 1.0))
-    return min(total, 3.0 * max(changes) + 4.0 * _EPS)
+    return 3.0 * max(changes) + 4.0 * _EPS

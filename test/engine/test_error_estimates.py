@@ -276,10 +276,8 @@ def perturbation_plants():
     return plants
 
 
-#: Largest estimate / error where the error is measurable (above 1e-13): 100 wherever the
-#: estimate comes from the factored Gramians; the bound of an effort factor with nearly
-#: dependent inputs holds for the worst direction w and may exceed a given w's error more.
-RATIO_LIMIT = {0: 100.0, 1: 100.0, 2: 100.0, 3: 100.0, 4: 1000.0}
+#: Largest estimate / error where the error is measurable (above 1e-13), in every family.
+RATIO_LIMIT = 100.0
 
 
 def test_error_estimates_cover_the_measured_errors():
@@ -301,5 +299,30 @@ def test_error_estimates_cover_the_measured_errors():
             assert error <= estimate, (family, error, estimate)
             if error > 1e-13:
                 measured += 1
-                assert estimate <= RATIO_LIMIT[family] * error, (family, error, estimate)
+                assert estimate <= RATIO_LIMIT * error, (family, error, estimate)
     assert measured >= 10  # the hard families do have measurable errors
+
+
+def dependent_inputs_plants(count, seed=7):
+    """Yield random plants with two input columns 1e-8 to 1e-4 apart and Sigma up to 1e11."""
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
+        n = int(rng.integers(3, 6))
+        A = rng.normal(size=(n, n))
+        A -= (float(np.linalg.eigvals(A).real.max()) + 0.5) * np.eye(n)
+        B = rng.normal(size=(n, int(rng.integers(2, 4))))
+        B[:, 1] = B[:, 0] + 10 ** rng.uniform(-8, -4) * rng.normal(size=n)
+        Sigma = spd(rng, n, 10 ** rng.uniform(1, 11))
+        yield Model.create(A, B, Sigma, float(rng.uniform(0.5, 3.0)), rng.normal(size=n))
+
+
+def test_error_estimates_cover_ill_conditioned_noise_with_dependent_inputs():
+    # On these plants the row bounds of the effort factor fall short of the error (up to 7x):
+    # the Sigma-weighted projection onto a nearly dependent range(B) moves with Sigma's
+    # rounding.  The estimate measured from the perturbed inputs covers it.
+    plants = list(dependent_inputs_plants(160))
+    for index in (63, 70, 78, 159):
+        model = plants[index]
+        snr = Solver(model).snr()
+        error = rel(snr.r2, reference_for(model).r2)
+        assert 1e-10 < error <= snr.rel_error_estimate <= ACCURACY_RTOL, (index, error)

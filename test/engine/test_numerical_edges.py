@@ -40,7 +40,7 @@ from hypothesis import given, HealthCheck, settings, strategies as st
 from mpmath import mp
 import numpy as np
 import pytest
-from qeelgs_ros.engine import Model, ModelError, Solver
+from qeelgs_ros.engine import Model, ModelError, NumericalLimitError, Solver
 from qeelgs_ros.engine.gramians import doublings
 from qeelgs_ros.engine.model import STEP_RTOL
 from qeelgs_ros.engine.solver import ACCURACY_RTOL
@@ -608,13 +608,21 @@ def test_ill_conditioned_sigma_is_accurate_to_the_stated_bound(condition):
         assert rel_form(w, grams.V, V) < tol_v
         assert rel_form(w, grams.W, W) < tol_w
     assert rel_fro(grams.W, W) < tol_w
-    result = solver.min_energy(p1=0.9, p0=0.4)
-    check_energy(result)
-    assert rel(result.e_min, reference_answer(plant, V, W, p0=0.4)['e_min']) < tol_w
-    weak = solver.min_energy(p1=0.9, p0=0.4, w=weakest)
-    check_energy(weak)
-    assert rel(weak.e_min, reference_answer({**plant, 'w': weakest}, V, W, p0=0.4)['e_min']) \
-        < tol_w
+    for w in (plant['w'], weakest):
+        # The error of the engine's R_T^2 (and so of e_min), from its own factors.
+        error = rel(grams.W_factor.form(w)[0] / grams.V_factor.form(w)[0],
+                    float(w @ W @ w) / float(w @ V @ w))
+        try:
+            result = solver.min_energy(p1=0.9, p0=0.4, w=w)
+        except NumericalLimitError as refusal:
+            # Refused only where the estimate is honest: above the limit, and covering the
+            # error that the answer would have had (within 100x of it).
+            assert error <= ACCURACY_RTOL < refusal.rel_error_estimate <= 100.0 * error
+            continue
+        check_energy(result)
+        exact = reference_answer({**plant, 'w': w}, V, W, p0=0.4)['e_min']
+        assert rel(result.e_min, exact) < tol_w
+        assert rel(result.e_min, exact) <= result.rel_error_estimate <= ACCURACY_RTOL
 
 
 @pytest.mark.parametrize('condition', [1e12, 1e14])
