@@ -7,7 +7,10 @@ ROS 2 parameter file, read by :func:`read_document` (libyaml's parser with
 rcl's number rules) and by the same rules on PyYAML's pure-Python loader,
 interleaved in the same run.  Start-up: ``qeelgs energy`` on the n = 2 drone
 file against ``python -c "import numpy, scipy.linalg"``, interleaved
-subprocesses, as a per-repetition ratio.
+subprocesses, as a per-repetition ratio.  Large file: ``qeelgs energy`` on the
+n = 1000 file (a subprocess: start-up, parse, Gramians, answer) against the
+floor of one ``scipy.linalg.expm`` of the plant's 2n x 2n Van Loan block plus
+the parse, both in the same run (full mode only).
 """
 
 import os
@@ -18,9 +21,11 @@ import tempfile
 
 import numpy as np
 from qeelgs_ros.params.parameter_file import rcl_loader, read_document, USES_LIBYAML
+import scipy.linalg
 import yaml
 
 from . import common
+from .paper_method import van_loan_block
 
 NAME = 'params'
 TITLE = 'Parameter files: parse time and command-line start-up'
@@ -30,6 +35,9 @@ INPUTS = 3
 STARTUP_RATIO = 1.3
 #: Goal of the parse speed-up of the libyaml loader over the pure-Python one.
 PARSE_SPEEDUP = 3.0
+#: Goal of ``qeelgs energy`` on the n = LARGE_N file / (one 2n x 2n expm + the parse).
+LARGE_RATIO = 3.0
+LARGE_N = 1000
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DRONE = os.path.join(ROOT, 'config', 'drone_altitude.yaml')
 
@@ -99,17 +107,37 @@ def _startup(reps):
             'command': ' '.join(['qeelgs'] + energy[len(_command()):])}
 
 
+def _large_file(path, n, reps):
+    """``qeelgs energy`` on the n-state file against one 2n x 2n expm plus the parse."""
+    A, _, Sigma = common.stable_system(n, min(INPUTS, n), seed=n)
+    block = van_loan_block(A, Sigma, 1.0)
+
+    def floor():
+        read_document(path)
+        scipy.linalg.expm(block)
+    energy = _command() + ['energy', '--params', path, '--p0', '0.5', '--p1', '0.9']
+    timing = common.interleaved({'qeelgs_energy': _run(energy), 'expm_and_parse': floor},
+                                reps, numbers={'qeelgs_energy': 1, 'expm_and_parse': 1},
+                                warmup=False, min_reps=1)
+    return {'n': n, 'time_s': timing,
+            'ratio': common.ratio(timing['qeelgs_energy'], timing['expm_and_parse']),
+            'command': f'qeelgs energy --params plant_{n}.yaml --p0 0.5 --p1 0.9'}
+
+
 def run(quick=False, figures=None):
     """Run the section; return the JSON-able record (``summary``, ``targets``, ``table``)."""
     env = common.environment()
     sizes = SIZES[:1] if quick else SIZES
     reps = 3 if quick else 5
     rows = []
+    large = None
     with tempfile.TemporaryDirectory(prefix='qeelgs_bench_params_') as directory:
         for n in sizes:
             path = os.path.join(directory, f'plant_{n}.yaml')
             write_plant_file(path, n, seed=n)
             rows.append(_parse_row(path, n, reps if n <= 200 else 2, 20.0 if quick else 240.0))
+            if n == LARGE_N:
+                large = _large_file(path, n, 2)
     startup = _startup(reps)
     speedups = [row['speedup']['median'] for row in rows]
     targets = [
@@ -119,6 +147,9 @@ def run(quick=False, figures=None):
         common.target('startup_ratio', 'qeelgs energy (n = 2) / python -c "import numpy, '
                       'scipy.linalg"', startup['ratio']['median'], STARTUP_RATIO, 'x',
                       basis='per-repetition ratio of interleaved subprocesses'),
+        common.target('large_file_ratio', f'qeelgs energy (n = {LARGE_N} file) / (one 2n x 2n '
+                      'expm + the parse)', large['ratio']['median'] if large else None,
+                      LARGE_RATIO, 'x', basis='per-repetition ratio, interleaved in the same run'),
     ]
     table = [{'n': row['n'], 'bytes': row['bytes'],
               'libyaml': common.fmt_summary(row['time_s']['libyaml']),
@@ -127,12 +158,14 @@ def run(quick=False, figures=None):
     parses = ', '.join(f"{common.fmt_time(row['time_s']['libyaml']['median'])} (n = {row['n']})"
                        for row in rows)
     summary = f"read_document parse {parses}; start-up ratio {startup['ratio']['median']:.2f}x"
+    if large:
+        summary += f"; n = {LARGE_N} file {large['ratio']['median']:.2f}x the expm and the parse"
     reps_note = common.reps_text([row['reps'] for row in rows], reps) + ' (parse, interleaved)'
     return {
         'title': TITLE, 'quick': quick, 'environment': env,
         'config': {'sizes': list(sizes), 'inputs': INPUTS, 'libyaml': USES_LIBYAML,
                    'startup_command': startup['command']},
-        'parse': rows, 'startup': startup, 'targets': targets, 'summary': summary,
+        'parse': rows, 'startup': startup, 'large_file': large, 'targets': targets, 'summary': summary,
         'table': table,
         'reps_note': reps_note, 'figures': [],
     }
@@ -152,6 +185,13 @@ def render(section, docs_dir):
               '`python -c "import numpy, scipy.linalg"` '
               f"{common.fmt_summary(startup['time_s']['imports'])}: "
               f"{common.fmt_ratio(startup['ratio'])} (goal <= {STARTUP_RATIO:g}x)."]
+    large = section.get('large_file')
+    if large:
+        lines += ['', f"Large file: `{large['command']}` "
+                  f"{common.fmt_summary(large['time_s']['qeelgs_energy'])} against one 2n x 2n "
+                  'expm of the Van Loan block plus the parse '
+                  f"{common.fmt_summary(large['time_s']['expm_and_parse'])}: "
+                  f"{common.fmt_ratio(large['ratio'])} (goal <= {LARGE_RATIO:g}x)."]
     return lines
 
 

@@ -20,9 +20,10 @@ limits BLAS threads with threadpoolctl for the whole run and records it; by
 default the BLAS settings are left as found and only reported.
 
 Sections, in order: gramians, horizon, queries, trajectories (modules in this
-directory), then node and montecarlo, which are picked up when
-``bench/bench_node.py`` and ``bench/bench_montecarlo.py`` exist.  Those two
-expose ``run(quick=False) -> dict`` (a ``figures`` keyword is passed too when
+directory that render themselves), then feedback, node, montecarlo and params,
+which are picked up when their modules (``bench/bench_feedback.py``,
+``bench/bench_node.py``, ``bench/bench_montecarlo.py``, ``bench/bench_params.py``)
+exist.  Those expose ``run(quick=False) -> dict`` (a ``figures`` keyword is passed too when
 their ``run`` accepts it).  They are imported lazily; when one is missing or
 raises, the section is recorded as ``missing`` or ``error`` (with the
 traceback) and the suite goes on.  The node section is ``skipped`` when
@@ -61,6 +62,8 @@ SECTIONS = (
      False),
     ('node', 'bench.bench_node', 'ROS node', False),
     ('montecarlo', 'bench.bench_montecarlo', 'Monte Carlo validation', False),
+    ('params', 'bench.bench_params', 'Parameter files: parse time and command-line start-up',
+     False),
 )
 NAMES = tuple(section[0] for section in SECTIONS)
 #: The committed results and page, written only with ``--publish`` (``make bench-docs``).

@@ -17,14 +17,11 @@ import math
 import os
 import sys
 
-from tqdm import tqdm
-
 from . import options
 from .output import json_safe
 from ..engine import Solver
 from ..params import load_model
-from ..validation import (CHECKS, DEFAULT_PATHS, FAILED, INCONCLUSIVE, PASSED, run_validation,
-                          SE_MULTIPLE)
+from ..validation import CHECKS, DEFAULT_PATHS, FAILED, INCONCLUSIVE, PASSED, SE_MULTIPLE
 
 #: Exit code of each outcome of a run (2 is bad input, raised as ModelError).
 EXIT_CODES = {PASSED: 0, FAILED: 1, INCONCLUSIVE: 3}
@@ -71,6 +68,7 @@ class _Bar:
     """A tqdm bar in percent on stderr; silent when stderr is not a terminal."""
 
     def __init__(self, label):
+        from tqdm import tqdm  # imported on use: the other subcommands start without it
         self.bar = tqdm(total=100.0, desc=label, unit='%', file=sys.stderr, leave=False,
                         disable=not sys.stderr.isatty(),
                         bar_format='{desc}: {percentage:3.0f}%|{bar}| {elapsed}<{remaining} '
@@ -141,6 +139,7 @@ def validate(args):
     """``qeelgs validate``; returns the exit code of :data:`EXIT_CODES` (2 via ModelError)."""
     model = load_model(args.params, args.node_name)
     solver = Solver(model)
+    from ..validation import run_validation
     with _Bar('validate') as bar:
         report = run_validation(solver, p1=args.p1, q1=args.q1, p0=args.p0, q0=args.q0,
                                 paths=args.paths, seed=args.seed, progress=bar,

@@ -16,8 +16,8 @@ from typing import Any, Optional
 
 from ..engine.model import MAX_STATE_DIM, MAX_STEPS
 
-# The Validate action's path counts (a cheap import: no scipy.stats, no matplotlib).
-from ..validation import DEFAULT_PATHS, MAX_PATHS
+# The Validate action's path counts, from the request module alone (the checks are not loaded).
+from ..validation.request import DEFAULT_PATHS, MAX_PATHS
 
 __all__ = ['EXECUTION_PARAMETERS', 'FINAL_COMMANDS', 'MAX_PLAN_STEPS', 'MODEL_PARAMETER_NAMES',
            'MODEL_PARAMETERS', 'NODE_PARAMETERS', 'PARAMETERS', 'ParameterSpec',

@@ -9,29 +9,41 @@ per check (:mod:`.halfspace` 1, :mod:`.continuous` 2, :mod:`.kl` 3,
 :mod:`.feedback` 8),
 :mod:`.run` (:func:`run_validation`, :func:`validate_quick`) and
 :mod:`.report` (figures and a Markdown report; imports matplotlib, so it is
-not imported here).  Importing this package loads neither scipy.stats nor
-matplotlib.
+not imported here).  Importing this package loads none of them: each name
+below is imported from its module on first use (so that the parameter table
+and the command line, which need only the request's limits, start fast), and
+neither scipy.stats nor matplotlib is loaded until a check or a report runs.
 """
 
-from .continuous import check_continuous, fine_grid, FineGrid
-from .events import ball_energy, check_events, interval_energies
-from .feedback import check_feedback, feedback_answer
-from .halfspace import check_halfspace
-from .kl import check_kl
-from .optimality import check_optimality
-from .outcome import Check, SE_MULTIPLE
-from .request import baseline_arguments, DEFAULT_PATHS, MAX_PATHS, prepare, ValidationSetup
-from .run import (CHECKS, FAILED, INCONCLUSIVE, PASSED, QuickValidation, run_validation,
-                  validate_quick, ValidationReport)
-from .sampling import check_sampling, sampling_curve, SamplingCurve
-from .simulations import SimulationCache
-from .stress import check_stress
-from ..simulation import Stopped
+import importlib
 
-__all__ = ['ball_energy', 'baseline_arguments', 'Check', 'CHECKS', 'check_continuous',
-           'check_events', 'check_feedback', 'check_halfspace', 'check_kl', 'check_optimality',
-           'check_sampling', 'check_stress', 'DEFAULT_PATHS', 'FAILED', 'feedback_answer',
-           'fine_grid', 'FineGrid', 'INCONCLUSIVE', 'interval_energies', 'MAX_PATHS', 'PASSED',
-           'prepare', 'QuickValidation', 'run_validation', 'sampling_curve', 'SamplingCurve',
-           'SE_MULTIPLE', 'SimulationCache', 'Stopped', 'validate_quick', 'ValidationReport',
-           'ValidationSetup']
+#: The module that defines each public name.
+_SOURCES = {
+    'ball_energy': '.events', 'baseline_arguments': '.request', 'Check': '.outcome',
+    'CHECKS': '.run', 'check_continuous': '.continuous', 'check_events': '.events',
+    'check_feedback': '.feedback', 'check_halfspace': '.halfspace', 'check_kl': '.kl',
+    'check_optimality': '.optimality', 'check_sampling': '.sampling', 'check_stress': '.stress',
+    'DEFAULT_PATHS': '.request', 'FAILED': '.run', 'feedback_answer': '.feedback',
+    'fine_grid': '.continuous', 'FineGrid': '.continuous', 'INCONCLUSIVE': '.run',
+    'interval_energies': '.events', 'MAX_PATHS': '.request', 'PASSED': '.run',
+    'prepare': '.request', 'QuickValidation': '.run', 'run_validation': '.run',
+    'sampling_curve': '.sampling', 'SamplingCurve': '.sampling', 'SE_MULTIPLE': '.outcome',
+    'SimulationCache': '.simulations', 'Stopped': '..simulation', 'validate_quick': '.run',
+    'ValidationReport': '.run', 'ValidationSetup': '.request',
+}
+
+__all__ = sorted(_SOURCES, key=str.lower)
+
+
+def __getattr__(name):
+    """Import a public name from its module on first use (PEP 562)."""
+    source = _SOURCES.get(name)
+    if source is None:
+        raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
+    value = getattr(importlib.import_module(source, __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_SOURCES))
