@@ -34,6 +34,7 @@ from typing import Optional
 
 import numpy as np
 import scipy.linalg
+import scipy.linalg.blas
 import scipy.linalg.lapack
 
 from .threads import blas_threads_for
@@ -50,6 +51,8 @@ _NODES, _WEIGHTS = (0.5 * (part + 1.0 if index == 0 else part)
 #: Taylor terms of ``e^{A s}``, ``s <= tau``: ``BASE_NORM^j / j!`` is below eps / 1e4 after these.
 _TAYLOR_TERMS = next(j for j in range(1, 60)
                      if BASE_NORM ** j / math.factorial(j) < 1e-4 * _EPS)
+#: Block size of the triangular-pentagonal QR.
+_QR_BLOCK = 32
 
 
 def _jitter(array, generator):
@@ -82,12 +85,16 @@ class Factor:
         ``e^{A t}`` themselves.  It is the same perturbation (of A, in effect) for
         every Gramian of the plant, so in a ratio of two forms much of it cancels;
         :func:`gramian_factors` with ``perturbation`` measures what is left.
+    lower : bool
+        Whether root is square and lower triangular (the result of a compression),
+        which the products and the next compression exploit.
 
     """
 
     root: np.ndarray
     row_error: np.ndarray
     shared_error: Optional[np.ndarray] = None
+    lower: bool = False
 
     @property
     def matrix(self):
@@ -173,7 +180,7 @@ def _compress(root, row_error, shared_error=None, generator=None, rows=None):
     if rows is None:
         rows = _row_norms(root)
     return Factor(root=upper.T, row_error=np.hypot(row_error, _EPS * rows),
-                  shared_error=shared_error)
+                  shared_error=shared_error, lower=True)
 
 
 class _Transition:
@@ -200,7 +207,12 @@ class _Transition:
 
     def apply(self, factor, generator=None):
         """Return ``P root`` and its row errors (``generator``: jitter the product)."""
-        product = _jitter(self.matrix @ factor.root, generator)
+        if factor.lower:
+            # (P L)^T = L^T P^T with L^T upper triangular: half the flops of a product.
+            product = scipy.linalg.blas.dtrmm(1.0, factor.root.T, self.matrix.T).T
+        else:
+            product = self.matrix @ factor.root
+        product = _jitter(product, generator)
         rows = _row_norms(factor.root)
         spread = self.absolute @ rows
         own = np.minimum(self.relative_error * spread,
@@ -230,8 +242,25 @@ def _join(first, second, generator=None):
     error = np.sqrt(first.row_error ** 2 + second.row_error ** 2)
     parts = [part for part in (first.shared_error, second.shared_error) if part is not None]
     shared = np.sqrt(sum(part ** 2 for part in parts)) if parts else None
+    if first.lower:
+        return _triangle_compress(first.root, second.root, error, shared, generator)
     return _compress(np.concatenate([first.root, second.root], axis=1), error, shared,
                      generator)
+
+
+def _triangle_compress(lower, block, row_error, shared_error, generator=None):
+    """
+    Return the factor of ``lower lower^T + block block^T`` for a lower triangle.
+
+    The QR of ``[lower^T; block^T]`` is LAPACK's triangular-pentagonal one
+    (``dtpqrt``), which leaves the triangle's zeros alone.
+    """
+    n = lower.shape[0]
+    upper = scipy.linalg.lapack.dtpqrt(0, max(1, min(n, _QR_BLOCK)), lower.T, block.T)[0]
+    rows = np.sqrt(np.einsum('ij,ij->i', lower, lower) + np.einsum('ij,ij->i', block, block))
+    return Factor(root=_jitter(np.triu(upper), generator).T,
+                  row_error=np.hypot(row_error, _EPS * rows), shared_error=shared_error,
+                  lower=True)
 
 
 def _base_factor(A, factor, tau, generator=None):
@@ -249,9 +278,10 @@ def _base_factor(A, factor, tau, generator=None):
         terms.append(term)
         spread.append(absolute @ spread[-1] / order)
     # Horner in the node s = x tau: sum_j x^j (A tau)^j F / j!.
-    stack = np.stack(terms)
+    stack = np.stack(terms).reshape(len(terms), n * width)
     powers = _NODES[:, None] ** np.arange(len(terms))[None, :]
-    blocks = np.einsum('qj,jnr->nqr', powers * np.sqrt(_WEIGHTS * tau)[:, None], stack)
+    blocks = ((powers * np.sqrt(_WEIGHTS * tau)[:, None]) @ stack).reshape(
+        len(_NODES), n, width).transpose(1, 0, 2)
     carried = sum(spread)
     # Componentwise through |A|, or in norm (||e^{As}||_1 <= e^{BASE_NORM}): the smaller.
     propagated = np.minimum(carried[:, 0], math.exp(BASE_NORM) * float(
