@@ -165,8 +165,8 @@ def run(quick=False, figures=None):
         'title': TITLE, 'quick': quick, 'environment': env,
         'config': {'sizes': list(sizes), 'inputs': INPUTS, 'libyaml': USES_LIBYAML,
                    'startup_command': startup['command']},
-        'parse': rows, 'startup': startup, 'large_file': large, 'targets': targets, 'summary': summary,
-        'table': table,
+        'parse': rows, 'startup': startup, 'large_file': large, 'targets': targets,
+        'summary': summary, 'table': table,
         'reps_note': reps_note, 'figures': [],
     }
 
