@@ -27,6 +27,10 @@ ACCURACY_RTOL = 1e-6
 EXPERIMENT_FLOOR = 1e-12
 #: Relative row error of the effort factor above which its bound is kept as it is.
 INPUT_LEVEL = 1e3 * _EPS
+#: Largest state dimension whose ratio estimates are measured whenever the bound exceeds
+#: :data:`EXPERIMENT_FLOOR`; above it (each run costs as much as the Gramians), only when
+#: the bound would refuse the answer or may miss the Sigma weighting.
+EXPERIMENT_MAX_DIM = 200
 
 
 def unit_vector(w):
@@ -217,8 +221,9 @@ def _ratio_error(grams, unit, variance, controllability, variance_error,
 
     The sum of the two forms' bounds when it is small (below
     :data:`EXPERIMENT_FLOOR`) and Sigma well conditioned (``eps cond(Sigma)``, the
-    Sigma weighting's first-order sensitivity, below it too).  Otherwise the error is
-    measured for this
+    Sigma weighting's first-order sensitivity, below it too), and for more than
+    :data:`EXPERIMENT_MAX_DIM` states while it is at most :data:`ACCURACY_RTOL` and
+    above that sensitivity.  Otherwise the error is measured for this
     direction, by recomputing the Gramians from perturbed inputs, and the
     estimate is three times the largest change of the ratio over the runs:
 
@@ -240,6 +245,8 @@ def _ratio_error(grams, unit, variance, controllability, variance_error,
     ratio = controllability / variance
     # The projection's first-order sensitivity to Sigma's rounding, which the bound leaves out.
     weighting = _EPS * grams.sigma_condition
+    if unit.size > EXPERIMENT_MAX_DIM and weighting <= total <= ACCURACY_RTOL:
+        return total
     runs = grams.input_perturbed if max(total, weighting) > EXPERIMENT_FLOOR else []
     if runs:
         measured = _measured_change(runs, unit, ratio)
