@@ -263,13 +263,20 @@ def _triangle_compress(lower, block, row_error, shared_error, generator=None):
                   lower=True)
 
 
-def _base_factor(A, factor, tau, generator=None):
-    """Factor of ``int_0^tau e^{As} F F^T e^{A^T s} ds`` by Gauss-Legendre on Taylor terms."""
-    n, width = factor.root.shape
-    terms = [_jitter(factor.root, generator)]
-    # Column 0: the errors of F carried through |A tau|^j / j!; column 1: |F|'s rows the same
-    # way, which bound the rows of the terms (for their rounding).
-    spread = [np.column_stack([factor.row_error, _row_norms(factor.root)])]
+def _base_factors(A, factors, tau, generator=None):
+    """
+    Factors of ``int_0^tau e^{As} F F^T e^{A^T s} ds`` by Gauss-Legendre on Taylor terms.
+
+    One Taylor series for all weights: their factors side by side.
+    """
+    n = A.shape[0]
+    widths = [factor.root.shape[1] for factor in factors]
+    width = sum(widths)
+    terms = [_jitter(np.concatenate([factor.root for factor in factors], axis=1), generator)]
+    # Columns 2i: the errors of F_i carried through |A tau|^j / j!; columns 2i + 1: |F_i|'s
+    # rows the same way, which bound the rows of the terms (for their rounding).
+    spread = [np.column_stack([column for factor in factors
+                               for column in (factor.row_error, _row_norms(factor.root))])]
     absolute = np.abs(A) * tau
     for order in range(1, _TAYLOR_TERMS + 1):
         term = (A @ terms[-1]) * (tau / order)
@@ -283,13 +290,18 @@ def _base_factor(A, factor, tau, generator=None):
     blocks = ((powers * np.sqrt(_WEIGHTS * tau)[:, None]) @ stack).reshape(
         len(_NODES), n, width).transpose(1, 0, 2)
     carried = sum(spread)
-    # Componentwise through |A|, or in norm (||e^{As}||_1 <= e^{BASE_NORM}): the smaller.
-    propagated = np.minimum(carried[:, 0], math.exp(BASE_NORM) * float(
-        np.linalg.norm(factor.row_error)))
-    rounding = _EPS * carried[:, 1]
-    error = math.sqrt(tau) * (propagated + rounding)
-    return _compress(_jitter(blocks.reshape(n, len(_NODES) * width), generator), error,
-                     generator=generator)
+    grams = []
+    offset = 0
+    for index, (factor, size) in enumerate(zip(factors, widths)):
+        # Componentwise through |A|, or in norm (||e^{As}||_1 <= e^{BASE_NORM}): the smaller.
+        propagated = np.minimum(carried[:, 2 * index], math.exp(BASE_NORM) * float(
+            np.linalg.norm(factor.row_error)))
+        rounding = _EPS * carried[:, 2 * index + 1]
+        error = math.sqrt(tau) * (propagated + rounding)
+        block = blocks[:, :, offset:offset + size].reshape(n, len(_NODES) * size)
+        grams.append(_compress(_jitter(block, generator), error, generator=generator))
+        offset += size
+    return grams
 
 
 def gramian_factors(A, factors, horizon, perturbation=None):
@@ -324,7 +336,7 @@ def gramian_factors(A, factors, horizon, perturbation=None):
     with blas_threads_for(A.shape[0]):
         tau, count = _base_interval(A, horizon)
         step = _Transition.of(_jitter(scipy.linalg.expm(A * tau), perturbation))
-        grams = [_base_factor(A, factor, tau, perturbation) for factor in factors]
+        grams = _base_factors(A, list(factors), tau, perturbation) if factors else []
         for _ in range(count):
             grams = [_join(gram, step.apply(gram, perturbation), perturbation)
                      for gram in grams]
