@@ -34,6 +34,7 @@ from typing import Optional
 
 import numpy as np
 import scipy.linalg
+import scipy.linalg.blas
 import scipy.linalg.lapack
 
 from .threads import blas_threads_for
@@ -50,6 +51,8 @@ _NODES, _WEIGHTS = (0.5 * (part + 1.0 if index == 0 else part)
 #: Taylor terms of ``e^{A s}``, ``s <= tau``: ``BASE_NORM^j / j!`` is below eps / 1e4 after these.
 _TAYLOR_TERMS = next(j for j in range(1, 60)
                      if BASE_NORM ** j / math.factorial(j) < 1e-4 * _EPS)
+#: Block size of the triangular-pentagonal QR.
+_QR_BLOCK = 32
 
 
 def _jitter(array, generator):
@@ -82,12 +85,16 @@ class Factor:
         ``e^{A t}`` themselves.  It is the same perturbation (of A, in effect) for
         every Gramian of the plant, so in a ratio of two forms much of it cancels;
         :func:`gramian_factors` with ``perturbation`` measures what is left.
+    lower : bool
+        Whether root is square and lower triangular (the result of a compression),
+        which the products and the next compression exploit.
 
     """
 
     root: np.ndarray
     row_error: np.ndarray
     shared_error: Optional[np.ndarray] = None
+    lower: bool = False
 
     @property
     def matrix(self):
@@ -173,7 +180,7 @@ def _compress(root, row_error, shared_error=None, generator=None, rows=None):
     if rows is None:
         rows = _row_norms(root)
     return Factor(root=upper.T, row_error=np.hypot(row_error, _EPS * rows),
-                  shared_error=shared_error)
+                  shared_error=shared_error, lower=True)
 
 
 class _Transition:
@@ -200,7 +207,12 @@ class _Transition:
 
     def apply(self, factor, generator=None):
         """Return ``P root`` and its row errors (``generator``: jitter the product)."""
-        product = _jitter(self.matrix @ factor.root, generator)
+        if factor.lower:
+            # (P L)^T = L^T P^T with L^T upper triangular: half the flops of a product.
+            product = scipy.linalg.blas.dtrmm(1.0, factor.root.T, self.matrix.T).T
+        else:
+            product = self.matrix @ factor.root
+        product = _jitter(product, generator)
         rows = _row_norms(factor.root)
         spread = self.absolute @ rows
         own = np.minimum(self.relative_error * spread,
@@ -230,17 +242,41 @@ def _join(first, second, generator=None):
     error = np.sqrt(first.row_error ** 2 + second.row_error ** 2)
     parts = [part for part in (first.shared_error, second.shared_error) if part is not None]
     shared = np.sqrt(sum(part ** 2 for part in parts)) if parts else None
+    if first.lower:
+        return _triangle_compress(first.root, second.root, error, shared, generator)
     return _compress(np.concatenate([first.root, second.root], axis=1), error, shared,
                      generator)
 
 
-def _base_factor(A, factor, tau, generator=None):
-    """Factor of ``int_0^tau e^{As} F F^T e^{A^T s} ds`` by Gauss-Legendre on Taylor terms."""
-    n, width = factor.root.shape
-    terms = [_jitter(factor.root, generator)]
-    # Column 0: the errors of F carried through |A tau|^j / j!; column 1: |F|'s rows the same
-    # way, which bound the rows of the terms (for their rounding).
-    spread = [np.column_stack([factor.row_error, _row_norms(factor.root)])]
+def _triangle_compress(lower, block, row_error, shared_error, generator=None):
+    """
+    Return the factor of ``lower lower^T + block block^T`` for a lower triangle.
+
+    The QR of ``[lower^T; block^T]`` is LAPACK's triangular-pentagonal one
+    (``dtpqrt``), which leaves the triangle's zeros alone.
+    """
+    n = lower.shape[0]
+    upper = scipy.linalg.lapack.dtpqrt(0, max(1, min(n, _QR_BLOCK)), lower.T, block.T)[0]
+    rows = np.sqrt(np.einsum('ij,ij->i', lower, lower) + np.einsum('ij,ij->i', block, block))
+    return Factor(root=_jitter(np.triu(upper), generator).T,
+                  row_error=np.hypot(row_error, _EPS * rows), shared_error=shared_error,
+                  lower=True)
+
+
+def _base_factors(A, factors, tau, generator=None):
+    """
+    Factors of ``int_0^tau e^{As} F F^T e^{A^T s} ds`` by Gauss-Legendre on Taylor terms.
+
+    One Taylor series for all weights: their factors side by side.
+    """
+    n = A.shape[0]
+    widths = [factor.root.shape[1] for factor in factors]
+    width = sum(widths)
+    terms = [_jitter(np.concatenate([factor.root for factor in factors], axis=1), generator)]
+    # Columns 2i: the errors of F_i carried through |A tau|^j / j!; columns 2i + 1: |F_i|'s
+    # rows the same way, which bound the rows of the terms (for their rounding).
+    spread = [np.column_stack([column for factor in factors
+                               for column in (factor.row_error, _row_norms(factor.root))])]
     absolute = np.abs(A) * tau
     for order in range(1, _TAYLOR_TERMS + 1):
         term = (A @ terms[-1]) * (tau / order)
@@ -249,17 +285,23 @@ def _base_factor(A, factor, tau, generator=None):
         terms.append(term)
         spread.append(absolute @ spread[-1] / order)
     # Horner in the node s = x tau: sum_j x^j (A tau)^j F / j!.
-    stack = np.stack(terms)
+    stack = np.stack(terms).reshape(len(terms), n * width)
     powers = _NODES[:, None] ** np.arange(len(terms))[None, :]
-    blocks = np.einsum('qj,jnr->nqr', powers * np.sqrt(_WEIGHTS * tau)[:, None], stack)
+    blocks = ((powers * np.sqrt(_WEIGHTS * tau)[:, None]) @ stack).reshape(
+        len(_NODES), n, width).transpose(1, 0, 2)
     carried = sum(spread)
-    # Componentwise through |A|, or in norm (||e^{As}||_1 <= e^{BASE_NORM}): the smaller.
-    propagated = np.minimum(carried[:, 0], math.exp(BASE_NORM) * float(
-        np.linalg.norm(factor.row_error)))
-    rounding = _EPS * carried[:, 1]
-    error = math.sqrt(tau) * (propagated + rounding)
-    return _compress(_jitter(blocks.reshape(n, len(_NODES) * width), generator), error,
-                     generator=generator)
+    grams = []
+    offset = 0
+    for index, (factor, size) in enumerate(zip(factors, widths)):
+        # Componentwise through |A|, or in norm (||e^{As}||_1 <= e^{BASE_NORM}): the smaller.
+        propagated = np.minimum(carried[:, 2 * index], math.exp(BASE_NORM) * float(
+            np.linalg.norm(factor.row_error)))
+        rounding = _EPS * carried[:, 2 * index + 1]
+        error = math.sqrt(tau) * (propagated + rounding)
+        block = blocks[:, :, offset:offset + size].reshape(n, len(_NODES) * size)
+        grams.append(_compress(_jitter(block, generator), error, generator=generator))
+        offset += size
+    return grams
 
 
 def gramian_factors(A, factors, horizon, perturbation=None):
@@ -294,7 +336,7 @@ def gramian_factors(A, factors, horizon, perturbation=None):
     with blas_threads_for(A.shape[0]):
         tau, count = _base_interval(A, horizon)
         step = _Transition.of(_jitter(scipy.linalg.expm(A * tau), perturbation))
-        grams = [_base_factor(A, factor, tau, perturbation) for factor in factors]
+        grams = _base_factors(A, list(factors), tau, perturbation) if factors else []
         for _ in range(count):
             grams = [_join(gram, step.apply(gram, perturbation), perturbation)
                      for gram in grams]
