@@ -20,9 +20,10 @@ limits BLAS threads with threadpoolctl for the whole run and records it; by
 default the BLAS settings are left as found and only reported.
 
 Sections, in order: gramians, horizon, queries, trajectories (modules in this
-directory that render themselves), then feedback, node, montecarlo and params,
+directory that render themselves), then feedback, node, montecarlo, params and schedule,
 which are picked up when their modules (``bench/bench_feedback.py``,
-``bench/bench_node.py``, ``bench/bench_montecarlo.py``, ``bench/bench_params.py``)
+``bench/bench_node.py``, ``bench/bench_montecarlo.py``, ``bench/bench_params.py``,
+``bench/bench_schedule.py``)
 exist.  Those expose ``run(quick=False) -> dict`` (a ``figures`` keyword is passed too when
 their ``run`` accepts it).  They are imported lazily; when one is missing or
 raises, the section is recorded as ``missing`` or ``error`` (with the
@@ -63,6 +64,8 @@ SECTIONS = (
     ('node', 'bench.bench_node', 'ROS node', False),
     ('montecarlo', 'bench.bench_montecarlo', 'Monte Carlo validation', False),
     ('params', 'bench.bench_params', 'Parameter files: parse time and command-line start-up',
+     False),
+    ('schedule', 'bench.bench_schedule', 'Piecewise-constant plants: Gramians of K segments',
      False),
 )
 NAMES = tuple(section[0] for section in SECTIONS)

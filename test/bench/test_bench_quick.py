@@ -17,7 +17,7 @@ from support.paths import ROOT
 
 RUN_ALL = os.path.join(ROOT, 'bench', 'run_all.py')
 OWN = ('gramians', 'horizon', 'queries', 'trajectories')
-EXTERNAL = ('node', 'montecarlo', 'feedback', 'params')
+EXTERNAL = ('node', 'montecarlo', 'feedback', 'params', 'schedule')
 STATUSES = {'ok', 'missing', 'error', 'skipped'}
 TARGET_STATUSES = {'PASS', 'MISS', 'NOT MEASURED'}
 
