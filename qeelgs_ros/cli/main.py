@@ -9,7 +9,7 @@ import argparse
 import os
 import sys
 
-from . import offline, query, validate
+from . import closed_loop, offline, query, validate
 from ..engine import ModelError
 from ..engine.threads import use_single_blas_thread
 
@@ -22,7 +22,7 @@ def build_parser():
                     '{w^T x(T) >= a} from p0 to p1 for a linear-Gaussian plant.')
     parent = argparse.ArgumentParser(add_help=False)
     subparsers = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
-    for module in (offline, query, validate):
+    for module in (offline, closed_loop, query, validate):
         module.register(subparsers, parent)
     return parser
 

@@ -58,6 +58,24 @@ def add_plan(parser):
                         help='ZOH sample time dt [s] (default: sample_time)')
 
 
+def count(text):
+    """Parse a positive integer; ``1e6`` is accepted (argparse type)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f'expected a positive integer, got {text!r}') from None
+    if not (math.isfinite(value) and value.is_integer() and value >= 1):
+        raise argparse.ArgumentTypeError(f'expected a positive integer, got {text!r}')
+    return int(value)
+
+
+def add_plan_steps(parser):
+    """``--max-plan-steps N``: the largest number of ZOH steps of a plan or policy."""
+    parser.add_argument('--max-plan-steps', type=count, metavar='N',
+                        help='refuse plans (and policies) of more than N steps '
+                             "(default: the file's max_plan_steps)")
+
+
 def add_energy(parser):
     """``--energy E``: an energy budget."""
     parser.add_argument('--energy', type=number, required=True,

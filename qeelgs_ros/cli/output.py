@@ -12,6 +12,8 @@ TITLES = {
     'snr': 'Controllability-to-noise ratio R_T^2',
     'probability': 'Reachable probabilities at an energy budget',
     'plan': 'Optimal ZOH command sequence',
+    'policy': 'Sampled state-feedback policy (closed-loop optimum)',
+    'tradeoff': 'Energy-probability trade-off: open loop and state feedback',
     'execute': 'ExecutePlan result',
     'validate': 'Validate result (Monte Carlo checks)',
     'diagnostics': 'Node status (/diagnostics)',

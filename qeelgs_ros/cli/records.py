@@ -6,13 +6,18 @@ diffed: sampled-data keys without a value (no sample time configured) and an
 empty ``reason`` are left out.
 """
 
-__all__ = ['REASON_KEYS', 'SAMPLED_KEYS', 'SAMPLED_REASON', 'sampled_note', 'tidy_record']
+__all__ = ['energy_record', 'FEEDBACK_KEYS', 'feedback_fields', 'REASON_KEYS', 'SAMPLED_KEYS',
+           'SAMPLED_REASON', 'sampled_note', 'tidy_record']
 
 #: Record keys left out when their value is None (no sample time).
 SAMPLED_KEYS = ('sample_time', 'steps', 'e_min_zoh', 'e_min_discrete', 'r2_zoh', 'r2_discrete',
-                'rel_error_estimate_zoh', 'rel_error_estimate_discrete')
+                'rel_error_estimate_zoh', 'rel_error_estimate_discrete', 'e_min_feedback_zoh',
+                'e_min_feedback_discrete')
+#: Closed-loop keys of an energy record, in this order (from ``Solver.feedback``).
+FEEDBACK_KEYS = ('e_min_feedback', 'e_min_feedback_zoh', 'e_min_feedback_discrete', 'kl_floor',
+                 'feedback_ratio')
 #: Explanations left out when empty (nothing to explain).
-REASON_KEYS = ('reason', 'sampled_reason')
+REASON_KEYS = ('reason', 'sampled_reason', 'feedback_reason')
 
 
 #: Start of the ``reason`` given when sampled-data figures are absent.
@@ -41,6 +46,36 @@ def tidy_record(record):
         if key in record and not record[key]:
             del record[key]
     return record
+
+
+def feedback_fields(result):
+    """Return the :data:`FEEDBACK_KEYS` of a ``FeedbackResult`` as a dict, in their order."""
+    record = result.to_dict()
+    return {key: record[key] for key in FEEDBACK_KEYS}
+
+
+def energy_record(energy, feedback):
+    """
+    Return the tidy record of ``qeelgs energy``: the open-loop answer and the closed loop.
+
+    Parameters
+    ----------
+    energy : EnergyResult
+        ``Solver.min_energy``; its keys keep their order.
+    feedback : FeedbackResult or str
+        ``Solver.feedback(...).result``, whose :data:`FEEDBACK_KEYS` are inserted before
+        the reasons; or, when the closed loop was refused, its reason
+        (``feedback_reason``).
+
+    """
+    record = energy.to_dict()
+    reasons = {key: record.pop(key) for key in [key for key in record if key in REASON_KEYS]}
+    if isinstance(feedback, str):
+        reasons['feedback_reason'] = feedback
+    else:
+        record.update(feedback_fields(feedback))
+    record.update(reasons)
+    return tidy_record(record)
 
 
 def sampled_note(record):

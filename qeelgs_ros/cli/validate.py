@@ -32,17 +32,6 @@ EXIT_CODES = {PASSED: 0, FAILED: 1, INCONCLUSIVE: 3}
 VERDICTS = {'pass': 'PASS', 'fail': 'FAIL', 'inconclusive': 'INCONCLUSIVE'}
 
 
-def count(text):
-    """Parse a positive integer; ``1e6`` is accepted (argparse type)."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f'expected a positive integer, got {text!r}') from None
-    if not (math.isfinite(value) and value.is_integer() and value >= 1):
-        raise argparse.ArgumentTypeError(f'expected a positive integer, got {text!r}')
-    return int(value)
-
-
 def seed_value(text):
     """Parse a seed: an integer >= 0 (argparse type)."""
     try:
@@ -178,7 +167,7 @@ def register(subparsers, parent):
                      help='node section to read (default: qeelgs)')
     options.add_target(sub)
     options.add_baseline(sub)
-    sub.add_argument('--paths', type=count, default=DEFAULT_PATHS, metavar='N',
+    sub.add_argument('--paths', type=options.count, default=DEFAULT_PATHS, metavar='N',
                      help=f'simulated paths per simulation (default: {DEFAULT_PATHS})')
     sub.add_argument('--seed', type=seed_value, default=0, metavar='S',
                      help='random seed; the same seed gives the same numbers (default: 0)')

@@ -44,6 +44,8 @@ __all__ = ['ClosedLoop', 'closed_loop', 'DP_STEP', 'FeedbackResult', 'sampled_op
 #: Grid spacing of the sampled dynamic program [normalized units]; the error
 #: estimate repeats it at twice the spacing.
 DP_STEP = 0.01
+#: Two sampled metrics whose chains of the statistic agree to this share one optimum.
+SAME_CHAIN_RTOL = 1e-13
 
 
 @dataclass(frozen=True)
@@ -132,6 +134,18 @@ def _continuous(model, effort, horizon, w, frame, kappas, kl):
     return solution.energy, solution.error, solution.lam, 'hjb'
 
 
+@dataclass(frozen=True)
+class _Sampled:
+    """One metric's sampled optimum: energy, grid error, policy, multiplier and slope."""
+
+    energy: float
+    grid_error: float
+    policy: Optional[FeedbackPolicy]
+    lam: float
+    slope: float
+    chain: feedback_dp.StatisticChain
+
+
 def sampled_optimum(sampled, effort, w, frame, mode, lam_guess=None, grid_step=DP_STEP,
                     keep_policy=True):
     """
@@ -147,39 +161,66 @@ def sampled_optimum(sampled, effort, w, frame, mode, lam_guess=None, grid_step=D
     policy : FeedbackPolicy or None
 
     """
-    chain, statistic, directions, rates, weight, _ = sampled_chain(sampled, effort, w, mode)
-    target, base = frame.target, frame.base
+    found = _sampled_optimum(sampled, effort, w, frame, mode, lam_guess, grid_step,
+                             keep_policy)
+    return found.energy, found.grid_error, found.policy
+
+
+def _grids(frame, grid_step):
+    """Return the fine grid of the program and its nested coarse (2h) and rough (4h) grids."""
     margin = 9.0 + 6.0 * math.sqrt(frame.spread)
     fine = Grid.covering(min(frame.start, 0.0), max(frame.start, 0.0), step=grid_step,
                          margin=margin, anchor=frame.start)
+    coarse = Grid(start=fine.start, step=2.0 * fine.step, size=(fine.size + 1) // 2)
+    rough = Grid(start=fine.start, step=4.0 * fine.step, size=(fine.size + 3) // 4)
+    return fine, coarse, rough
+
+
+def _sampled_optimum(sampled, effort, w, frame, mode, lam_guess, grid_step, keep_policy,
+                     known=None):
+    """
+    :func:`sampled_optimum` with its multiplier and slope; ``known`` reuses another metric's.
+
+    ``known`` (the :class:`_Sampled` of the other metric on the same chain of
+    noise) is the answer itself when both metrics give the same chain, and
+    otherwise the start of Newton steps on the fine grid: no family search.
+    """
+    chain, statistic, directions, rates, weight, _ = sampled_chain(sampled, effort, w, mode)
+    target = frame.target
+    fine, coarse, rough_grid = _grids(frame, grid_step)
     if fine.size * chain.steps > feedback_dp.MAX_TABLE:
         raise ModelError('sample_time', f'the policy table of {chain.steps} steps x '
                          f'{fine.size} grid nodes exceeds {feedback_dp.MAX_TABLE} entries; '
                          'use a longer sample time')
-    coarse = Grid(start=fine.start, step=2.0 * fine.step, size=(fine.size + 1) // 2)
-    rough_grid = Grid(start=fine.start, step=4.0 * fine.step, size=(fine.size + 3) // 4)
-    log_ratio = _log_ratio(target, base)
+    if known is not None and not keep_policy and _same_chain(known.chain, chain):
+        return known
     if lam_guess is None:
-        lam_guess = log_ratio / max(float(chain.gain.sum()), np.finfo(float).tiny)
+        lam_guess = _log_ratio(target, frame.base) / max(float(chain.gain.sum()),
+                                                         np.finfo(float).tiny)
     # Coarse to fine: the root on the grid of spacing 2h (which the error estimate
     # needs anyway) starts Newton steps on the fine grid; the dual V - lambda q1 is
     # stationary in lambda, so the coarse value at the fine root is interpolated.
-    try:
-        coarse_root = feedback_dp.search(chain, coarse, frame.start, frame.spread, target.q,
-                                         target.p, lam_guess, rough=rough_grid)
-    except ArithmeticError:
-        coarse_root = None
+    coarse_root = None
+    if known is None:
+        try:
+            coarse_root = feedback_dp.search(chain, coarse, frame.start, frame.spread,
+                                             target.q, target.p, lam_guess, rough=rough_grid)
+        except ArithmeticError:
+            coarse_root = None
     if coarse_root is None:
+        start, slope = (known.lam, known.slope) if known is not None else (lam_guess, None)
         exact = feedback_dp.solve(chain, fine, frame.start, frame.spread, target.q, target.p,
-                                  lam_guess, keep_policy=keep_policy)
+                                  start, keep_policy=keep_policy, slope=slope)
         tables = feedback_dp.backward(chain, coarse, exact.lam)
         rough = float(feedback_dp.at_start(coarse, tables.value, frame.start,
                                            frame.spread)[0]) - exact.lam * target.q
+        slope = known.slope if known is not None else math.nan
     else:
         exact = feedback_dp.solve(chain, fine, frame.start, frame.spread, target.q, target.p,
                                   math.exp(coarse_root.log_lam), keep_policy=keep_policy,
                                   slope=coarse_root.slope)
         rough = coarse_root.dual(math.log(exact.lam))
+        slope = coarse_root.slope
     policy = None
     if keep_policy:
         tables = exact.tables
@@ -190,7 +231,14 @@ def sampled_optimum(sampled, effort, w, frame, mode, lam_guess=None, grid_step=D
                                 directions=directions, rates=rates, weight=weight,
                                 chain=chain, offset=frame.offset, scale=frame.scale,
                                 sign=frame.sign)
-    return exact.energy, abs(exact.energy - rough), policy
+    return _Sampled(energy=exact.energy, grid_error=abs(exact.energy - rough), policy=policy,
+                    lam=exact.lam, slope=slope, chain=chain)
+
+
+def _same_chain(first, second):
+    """Whether two chains of the statistic agree to roundoff (then so do their optima)."""
+    return (np.array_equal(first.variance, second.variance)
+            and np.allclose(first.gain, second.gain, rtol=SAME_CHAIN_RTOL, atol=0.0))
 
 
 def closed_loop(model, effort, horizon_gramians, target, base, w=None, sampled=None,
@@ -259,17 +307,20 @@ def closed_loop(model, effort, horizon_gramians, target, base, w=None, sampled=N
     if sampled is not None:
         sampled_fields.update(sample_time=sampled.chain.sample_time, steps=sampled.steps,
                               mode=mode)
-        for metric in MODES:
+        known = None
+        # The policy's metric first; the other starts from its multiplier (or is it).
+        for metric in (mode,) + tuple(item for item in MODES if item != mode):
             if metric != mode and metric not in metrics:
                 continue
-            value, grid_error, built = sampled_optimum(sampled, effort, w, frame, metric, lam,
-                                                       grid_step, keep_policy=metric == mode)
-            sampled_fields[f'e_min_feedback_{metric}'] = value
-            sampled_fields[f'e_min_feedback_{metric}_grid_error'] = grid_error
+            found = _sampled_optimum(sampled, effort, w, frame, metric, lam, grid_step,
+                                     keep_policy=metric == mode, known=known)
+            known = found
+            sampled_fields[f'e_min_feedback_{metric}'] = found.energy
+            sampled_fields[f'e_min_feedback_{metric}_grid_error'] = found.grid_error
             sampled_fields[f'e_min_{metric}'] = min_energy(
                 gap, float(w @ (sampled.W_zoh if metric == 'zoh' else sampled.W_discrete) @ w)
                 / (frame.scale ** 2 * (1.0 + frame.spread)))
-            policy = built if metric == mode else policy
+            policy = found.policy if metric == mode else policy
         if max_command is not None:
             policy = policy.with_max_command(max_command)
             clipped, p, q = policy.evaluate(frame.start, frame.spread)

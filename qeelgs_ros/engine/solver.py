@@ -281,7 +281,7 @@ class Solver:
                                  shift=result.shift)
 
     def feedback(self, p1=None, q1=None, p0=None, q0=None, w=None, horizon=None,
-                 sample_time=None, mode='zoh', max_command=None):
+                 sample_time=None, mode='zoh', max_command=None, limit_steps=False):
         """
         Closed-loop minimum energies and the sampled feedback policy; see :class:`ClosedLoop`.
 
@@ -298,6 +298,9 @@ class Solver:
         max_command : float, optional
             Elementwise clipping of the policy's commands; what it then reaches
             and costs is in the result.
+        limit_steps : bool
+            Refuse, as :meth:`plan` does, a sampled policy of more than
+            ``max_plan_steps`` steps (the policy is a plan of that many steps).
 
         Returns
         -------
@@ -331,6 +334,8 @@ class Solver:
         sampled = None
         if dt is not None:
             field = 'sample_time' if sample_time not in (None, 0.0) else 'horizon'
+            if limit_steps:
+                self._check_policy_steps(terminal.horizon, dt, horizon, sample_time)
             if sample_time not in (None, 0.0) or terminal.horizon == self.model.horizon:
                 steps_for(terminal.horizon, dt, field)
                 sampled = self._sampled(terminal.horizon, dt, field=field)
@@ -344,6 +349,15 @@ class Solver:
                 terminal.horizon), target, base, w=terminal.w, sampled=sampled, mode=mode,
                 max_command=max_command)
         return self._closed_loops.get(key, build)
+
+    def _check_policy_steps(self, horizon, dt, requested_horizon, requested_sample_time):
+        """Refuse a policy of more than ``max_plan_steps`` steps, with :meth:`plan`'s message."""
+        field = 'horizon' if requested_sample_time in (None, 0.0) and requested_horizon not in (
+            None, 0.0) else 'sample_time'
+        steps = steps_for(horizon, dt, field)
+        if steps > self.max_plan_steps:
+            raise ModelError(field, f'the plan would have {steps} steps, more than '
+                             f'max_plan_steps = {self.max_plan_steps}')
 
     def tradeoff(self, p1=None, q1=None, energy=None, p0=None, q0=None, w=None, horizon=None):
         """
