@@ -93,7 +93,7 @@ def _write_policy_csv(path, policy):
 
 
 def policy(args):
-    """Run ``qeelgs policy``: the sampled feedback policy (``--json`` or ``--csv FILE``)."""
+    """Run ``qeelgs policy``: print or write the sampled feedback table (--json, --csv)."""
     solver = load_solver(args)
     closed = solver.feedback(p1=args.p1, q1=args.q1, p0=args.p0, q0=args.q0, w=args.w,
                              horizon=args.horizon, sample_time=args.sample_time,

@@ -46,6 +46,11 @@ __all__ = ['ClosedLoop', 'closed_loop', 'DP_STEP', 'FeedbackResult', 'sampled_op
 DP_STEP = 0.01
 #: Two sampled metrics whose chains of the statistic agree to this share one optimum.
 SAME_CHAIN_RTOL = 1e-13
+#: A metric whose chain's gains lie within this (relative to the largest) of the other
+#: metric's starts Newton steps from the other's multiplier instead of searching.
+NEAR_CHAIN_RTOL = 0.05
+#: ... and is accepted when its multiplier lies within this ratio of the other's.
+NEAR_CHAIN_LAMBDA = (0.5, 2.0)
 
 
 @dataclass(frozen=True)
@@ -194,27 +199,27 @@ def _sampled_optimum(sampled, effort, w, frame, mode, lam_guess, grid_step, keep
                          'use a longer sample time')
     if known is not None and not keep_policy and _same_chain(known.chain, chain):
         return known
+    if known is not None and not keep_policy:
+        try:
+            return _sampled_from(known, chain, fine, coarse, frame)
+        except (ArithmeticError, ValueError):
+            pass
     if lam_guess is None:
         lam_guess = _log_ratio(target, frame.base) / max(float(chain.gain.sum()),
                                                          np.finfo(float).tiny)
     # Coarse to fine: the root on the grid of spacing 2h (which the error estimate
     # needs anyway) starts Newton steps on the fine grid; the dual V - lambda q1 is
     # stationary in lambda, so the coarse value at the fine root is interpolated.
-    coarse_root = None
-    if known is None:
-        try:
-            coarse_root = feedback_dp.search(chain, coarse, frame.start, frame.spread,
-                                             target.q, target.p, lam_guess, rough=rough_grid)
-        except ArithmeticError:
-            coarse_root = None
+    try:
+        coarse_root = feedback_dp.search(chain, coarse, frame.start, frame.spread, target.q,
+                                         target.p, lam_guess, rough=rough_grid)
+    except ArithmeticError:
+        coarse_root = None
     if coarse_root is None:
-        start, slope = (known.lam, known.slope) if known is not None else (lam_guess, None)
         exact = feedback_dp.solve(chain, fine, frame.start, frame.spread, target.q, target.p,
-                                  start, keep_policy=keep_policy, slope=slope)
-        tables = feedback_dp.backward(chain, coarse, exact.lam)
-        rough = float(feedback_dp.at_start(coarse, tables.value, frame.start,
-                                           frame.spread)[0]) - exact.lam * target.q
-        slope = known.slope if known is not None else math.nan
+                                  lam_guess, keep_policy=keep_policy)
+        rough = _coarse_dual(chain, coarse, frame, exact.lam)
+        slope = math.nan
     else:
         exact = feedback_dp.solve(chain, fine, frame.start, frame.spread, target.q, target.p,
                                   math.exp(coarse_root.log_lam), keep_policy=keep_policy,
@@ -233,6 +238,40 @@ def _sampled_optimum(sampled, effort, w, frame, mode, lam_guess, grid_step, keep
                                 sign=frame.sign)
     return _Sampled(energy=exact.energy, grid_error=abs(exact.energy - rough), policy=policy,
                     lam=exact.lam, slope=slope, chain=chain)
+
+
+def _coarse_dual(chain, coarse, frame, lam):
+    """Return the dual value ``V - lambda q1`` on the coarse grid at ``lam``."""
+    tables = feedback_dp.backward(chain, coarse, lam)
+    return float(feedback_dp.at_start(coarse, tables.value, frame.start,
+                                      frame.spread)[0]) - lam * frame.target.q
+
+
+def _sampled_from(known, chain, fine, coarse, frame):
+    """
+    Return the optimum (no policy) of a chain close to ``known``'s by Newton steps from its root.
+
+    Raises
+    ------
+    ArithmeticError
+        When the chains are not close (their gains differ by more than
+        :data:`NEAR_CHAIN_RTOL`), or the steps diverge: the caller searches instead.
+
+    """
+    difference = float(np.abs(chain.gain - known.chain.gain).max())
+    largest = max(float(known.chain.gain.max()), np.finfo(float).tiny)
+    if not (np.array_equal(known.chain.variance, chain.variance) and math.isfinite(known.slope)
+            and difference <= NEAR_CHAIN_RTOL * largest):
+        raise ArithmeticError('the chains are not close')
+    target = frame.target
+    exact = feedback_dp.solve(chain, fine, frame.start, frame.spread, target.q, target.p,
+                              known.lam, slope=known.slope)
+    ratio = exact.lam / known.lam
+    if not NEAR_CHAIN_LAMBDA[0] < ratio < NEAR_CHAIN_LAMBDA[1]:
+        raise ArithmeticError('the multiplier moved too far for Newton steps')
+    rough = _coarse_dual(chain, coarse, frame, exact.lam)
+    return _Sampled(energy=exact.energy, grid_error=abs(exact.energy - rough), policy=None,
+                    lam=exact.lam, slope=known.slope, chain=chain)
 
 
 def _same_chain(first, second):
