@@ -117,7 +117,7 @@ def policy(args):
     if args.csv:
         stream = _write_policy_csv(args.csv, closed.policy)
     if args.json:
-        record.update(table)
+        record.update({key: value.tolist() for key, value in table.items()})
     elif not args.csv:
         record['reason'] = 'the table is written by --csv FILE or --json'
     emit('policy', tidy_record(record), args.json, stream=stream)

@@ -6,16 +6,19 @@ diffed: sampled-data keys without a value (no sample time configured) and an
 empty ``reason`` are left out.
 """
 
-__all__ = ['energy_record', 'FEEDBACK_KEYS', 'feedback_fields', 'REASON_KEYS', 'SAMPLED_KEYS',
-           'SAMPLED_REASON', 'sampled_note', 'tidy_record']
+__all__ = ['energy_record', 'FEEDBACK_KEYS', 'FEEDBACK_SAMPLED_KEYS', 'feedback_fields',
+           'REASON_KEYS', 'SAMPLED_KEYS', 'SAMPLED_REASON', 'sampled_note', 'tidy_record']
 
 #: Record keys left out when their value is None (no sample time).
 SAMPLED_KEYS = ('sample_time', 'steps', 'e_min_zoh', 'e_min_discrete', 'r2_zoh', 'r2_discrete',
-                'rel_error_estimate_zoh', 'rel_error_estimate_discrete', 'e_min_feedback_zoh',
-                'e_min_feedback_discrete')
-#: Closed-loop keys of an energy record, in this order (from ``Solver.feedback``).
-FEEDBACK_KEYS = ('e_min_feedback', 'e_min_feedback_zoh', 'e_min_feedback_discrete', 'kl_floor',
+                'rel_error_estimate_zoh', 'rel_error_estimate_discrete')
+#: Closed-loop keys of an energy record, last and in this order (from ``Solver.feedback``).
+FEEDBACK_KEYS = ('e_min_feedback', 'e_min_feedback_error', 'e_min_feedback_zoh',
+                 'e_min_feedback_zoh_grid_error', 'e_min_feedback_discrete',
+                 'e_min_feedback_discrete_grid_error', 'kl_floor', 'kappa_min', 'kappa_max',
                  'feedback_ratio')
+#: Those of them that need a sample time: left out when absent (the note names the others).
+FEEDBACK_SAMPLED_KEYS = FEEDBACK_KEYS[2:6]
 #: Explanations left out when empty (nothing to explain).
 REASON_KEYS = ('reason', 'sampled_reason', 'feedback_reason')
 
@@ -49,32 +52,35 @@ def tidy_record(record):
 
 
 def feedback_fields(result):
-    """Return the :data:`FEEDBACK_KEYS` of a ``FeedbackResult`` as a dict, in their order."""
+    """
+    Return the :data:`FEEDBACK_KEYS` of a ``FeedbackResult`` as a dict, in their order.
+
+    The sampled ones (:data:`FEEDBACK_SAMPLED_KEYS`) are left out when they have
+    no value (no sample time); an infinite or undefined number is None.
+    """
     record = result.to_dict()
-    return {key: record[key] for key in FEEDBACK_KEYS}
+    return {key: record[key] for key in FEEDBACK_KEYS
+            if record[key] is not None or key not in FEEDBACK_SAMPLED_KEYS}
 
 
 def energy_record(energy, feedback):
     """
-    Return the tidy record of ``qeelgs energy``: the open-loop answer and the closed loop.
+    Return the tidy record of ``qeelgs energy``: the open-loop answer, then the closed loop.
 
     Parameters
     ----------
     energy : EnergyResult
         ``Solver.min_energy``; its keys keep their order.
     feedback : FeedbackResult or str
-        ``Solver.feedback(...).result``, whose :data:`FEEDBACK_KEYS` are inserted before
-        the reasons; or, when the closed loop was refused, its reason
-        (``feedback_reason``).
+        ``Solver.feedback(...).result``, whose :func:`feedback_fields` follow; or,
+        when the closed loop was refused, the reason (``feedback_reason``).
 
     """
     record = energy.to_dict()
-    reasons = {key: record.pop(key) for key in [key for key in record if key in REASON_KEYS]}
     if isinstance(feedback, str):
-        reasons['feedback_reason'] = feedback
+        record['feedback_reason'] = feedback
     else:
         record.update(feedback_fields(feedback))
-    record.update(reasons)
     return tidy_record(record)
 
 

@@ -10,6 +10,7 @@ import sys
 import pytest
 
 from qeelgs_ros.cli.main import main
+from qeelgs_ros.cli.records import FEEDBACK_KEYS, FEEDBACK_SAMPLED_KEYS
 from qeelgs_ros.engine import Solver
 from qeelgs_ros.params import load_model
 from support.paths import ROOT
@@ -39,6 +40,47 @@ def test_energy_json_matches_the_engine(capsys):
         assert record[key] == getattr(expected, key), key
     # ERRATA 1: E_min = 1.1465554336...
     assert abs(record['e_min'] - 1.1465554336) < 1e-10
+
+
+def test_energy_json_carries_the_closed_loop_last(capsys):
+    record = run_json(capsys, 'energy', '--params', DRONE, '--p1', '0.9', '--p0', '0.7')
+    solver = Solver(load_model(DRONE))
+    open_loop = solver.min_energy(p1=0.9, p0=0.7).to_dict()
+    closed = solver.feedback(p1=0.9, p0=0.7).result
+    # The open-loop keys keep their order; the closed-loop keys follow in theirs.
+    open_keys = [key for key in open_loop if key in record]
+    assert list(record) == open_keys + list(FEEDBACK_KEYS)
+    for key in FEEDBACK_KEYS:
+        expected = getattr(closed, key)
+        assert record[key] == (None if expected == math.inf else expected), key
+    assert record['kappa_max'] is None  # infinite: b(T) = 0 on the drone
+    assert record['kl_floor'] < record['e_min_feedback'] < record['e_min']
+    assert record['e_min_feedback'] < record['e_min_feedback_zoh'] < record['e_min_zoh']
+    assert record['feedback_ratio'] == record['e_min_feedback'] / record['e_min']
+    code, out, _ = run(capsys, 'energy', '--params', DRONE, '--p1', '0.9', '--p0', '0.7')
+    lines = {line.split()[0]: line.split()[1] for line in out.splitlines()[1:]}
+    for key in ('e_min_feedback', 'e_min_feedback_zoh', 'e_min_feedback_discrete', 'kl_floor',
+                'feedback_ratio'):
+        assert float(lines[key]) == pytest.approx(record[key], rel=1e-14), key
+
+
+def test_energy_without_sample_time_has_the_continuous_closed_loop_only(capsys, tmp_path):
+    text = open(DRONE).read().replace('sample_time: 0.1', 'sample_time: 0.0')
+    path = tmp_path / 'continuous.yaml'
+    path.write_text(text)
+    record = run_json(capsys, 'energy', '--params', str(path), '--p1', '0.9', '--p0', '0.7')
+    assert record['e_min_feedback'] < record['e_min']
+    for key in FEEDBACK_SAMPLED_KEYS:
+        assert key not in record
+    # An unreachable direction is an answer, open and closed loop alike.
+    path = tmp_path / 'unreachable.yaml'
+    path.write_text('qeelgs:\n  ros__parameters:\n    system:\n      A: [0.0, 0.0, 0.0, 0.0]\n'
+                    '      B: [1.0, 0.0]\n      Sigma: [1.0, 0.0, 0.0, 1.0]\n'
+                    '    event:\n      w: [0.0, 1.0]\n    horizon: 1.0\n    sample_time: 0.5\n')
+    unreachable = run_json(capsys, 'energy', '--params', str(path), '--p1', '0.9', '--p0', '0.5')
+    assert unreachable['feasible'] is False and unreachable['e_min'] is None
+    assert unreachable['e_min_feedback'] is None and unreachable['feedback_ratio'] is None
+    assert 'not reachable' in unreachable['reason']
 
 
 def test_energy_from_complement_and_overrides(capsys):
