@@ -24,6 +24,7 @@ grid's, ``O(h^2)``; it is estimated by repeating on the grid of spacing 2h.
 """
 
 from dataclasses import dataclass
+import functools
 import math
 from typing import Optional
 
@@ -49,6 +50,8 @@ NEWTON_STEPS = 6
 MAX_TABLE = 40_000_000
 #: Largest number of ``grid x window`` entries formed at once in the minimization.
 _BLOCK = 1 << 21
+#: Widest window of the direct search; a wider reach uses repeated bisection.
+WINDOW_LIMIT = 97
 #: Longest chain whose transition kernels are memoized (each step keeps a spectrum).
 MEMO_STEPS = 1000
 #: Transition kernels of the chains (they depend on the plant, dt and the grid alone);
@@ -123,31 +126,97 @@ def smoothers(chain, grid):
     return _KERNELS.get(key, build)
 
 
+@functools.lru_cache(maxsize=16)
+def _bisection_levels(size):
+    """
+    The nodes of a grid in the order of repeated bisection, level by level.
+
+    Returns
+    -------
+    tuple of (middle, left, right)
+        Per level: the middle nodes of its segments and the nodes bounding each
+        segment (computed on earlier levels; -1 beyond the grid's ends).
+
+    """
+    levels = []
+    segments = [(0, size - 1)]
+    while segments:
+        middle = np.array([(low + high) // 2 for low, high in segments], dtype=np.intp)
+        left = np.array([low - 1 for low, _ in segments], dtype=np.intp)
+        right = np.array([high + 1 if high + 1 < size else -1 for _, high in segments],
+                         dtype=np.intp)
+        levels.append((middle, left, right))
+        segments = [part for (low, high), mid in zip(segments, middle)
+                    for part in ((low, mid - 1), (mid + 1, high)) if part[0] <= part[1]]
+    return tuple(levels)
+
+
+def _monotone_argmin(expected, step, gain):
+    """
+    Leftmost ``argmin_j (z_j - z_i)^2 / (2 b) + W_j`` over all nodes, for every node i.
+
+    The quadratic coupling makes the cost a Monge array, so the leftmost minimizer
+    does not decrease with i: repeated bisection (each node's search confined
+    between the minimizers of the nodes that bound its segment) costs
+    ``O(size log size)`` per row whatever the reach of the control, against
+    ``O(size * radius)`` for the window search.
+    """
+    rows, size = expected.shape
+    best = np.empty((rows, size), dtype=np.intp)
+    flat_values = expected.ravel()
+    for middle, left, right in _bisection_levels(size):
+        count = middle.size
+        low = np.where(left >= 0, best[:, np.maximum(left, 0)], 0)
+        high = np.where(right >= 0, best[:, np.maximum(right, 0)], size - 1)
+        lengths = (high - low + 1).ravel()
+        offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+        total = int(lengths.sum())
+        within = np.arange(total) - np.repeat(offsets, lengths)
+        candidates = np.repeat(low.ravel(), lengths) + within
+        nodes = np.repeat(np.tile(middle, rows), lengths)
+        row_start = np.repeat(np.repeat(np.arange(rows) * size, count), lengths)
+        cost = flat_values[row_start + candidates] + (
+            (candidates - nodes) * step) ** 2 / (2.0 * gain)
+        minima = np.minimum.reduceat(cost, offsets)
+        hits = np.flatnonzero(cost <= np.repeat(minima, lengths))
+        first = hits[np.searchsorted(hits, offsets)]
+        best[:, middle] = candidates[first].reshape(rows, count)
+    return best
+
+
 def _minimize(grid, expected, gain):
     """
     Return ``(value, alpha)`` of ``min_z (z - z_i)^2 / (2 b) + W(z)`` at every node.
 
     ``expected`` holds one W per row (shape (rows, size)).  The discrete minimum
-    over nodes is global (W need not be convex); a parabola through the minimum
-    and its neighbours refines it, written so that b -> 0 stays exact
-    (``alpha -> -W'``).
+    over nodes is global (W need not be convex): a window search when the
+    control's reach is a few nodes, repeated bisection on the monotone
+    minimizer (:func:`_monotone_argmin`) when it is wide; a parabola through
+    the minimum and its neighbours refines it, written so that b -> 0 stays
+    exact (``alpha -> -W'``).
     """
     step = grid.step
     rows, size = expected.shape
     span = float((expected.max(axis=1) - expected.min(axis=1)).max())
     radius = int(math.ceil(math.sqrt(2.0 * gain * span) / step)) + 1
-    padded = np.concatenate([np.repeat(expected[:, :1], radius + 1, axis=1), expected,
-                             np.repeat(expected[:, -1:], radius + 1, axis=1)], axis=1)
-    offsets = np.arange(-radius, radius + 1)
-    quadratic = (offsets * step) ** 2 / (2.0 * gain)
-    best = np.empty((rows, size), dtype=int)
-    block = max(1, _BLOCK // (offsets.size * rows))
-    window = np.lib.stride_tricks.sliding_window_view(padded[:, 1:-1], offsets.size, axis=1)
-    for first in range(0, size, block):
-        last = min(size, first + block)
-        best[:, first:last] = np.argmin(window[:, first:last] + quadratic, axis=2)
-    jump = best - radius
-    centre = np.arange(size) + best + 1
+    if 2 * radius + 1 > WINDOW_LIMIT:
+        jump = _monotone_argmin(expected, step, gain) - np.arange(size)
+    else:
+        padded = np.concatenate([np.repeat(expected[:, :1], radius, axis=1), expected,
+                                 np.repeat(expected[:, -1:], radius, axis=1)], axis=1)
+        offsets = np.arange(-radius, radius + 1)
+        quadratic = (offsets * step) ** 2 / (2.0 * gain)
+        best = np.empty((rows, size), dtype=int)
+        block = max(1, _BLOCK // (offsets.size * rows))
+        window = np.lib.stride_tricks.sliding_window_view(padded, offsets.size, axis=1)
+        for first in range(0, size, block):
+            last = min(size, first + block)
+            best[:, first:last] = np.argmin(window[:, first:last] + quadratic, axis=2)
+        # A node beyond an end (the end's value, farther away) never wins: i + jump
+        # lies on the grid.
+        jump = best - radius
+    padded = np.concatenate([expected[:, :1], expected, expected[:, -1:]], axis=1)
+    centre = np.arange(size) + jump + 1
     below = np.take_along_axis(padded, centre - 1, axis=1)
     middle = np.take_along_axis(padded, centre, axis=1)
     above = np.take_along_axis(padded, centre + 1, axis=1)
