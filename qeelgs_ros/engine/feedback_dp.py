@@ -129,7 +129,7 @@ def smoothers(chain, grid):
 @functools.lru_cache(maxsize=16)
 def _bisection_levels(size):
     """
-    The nodes of a grid in the order of repeated bisection, level by level.
+    Return the nodes of a grid in the order of repeated bisection, level by level.
 
     Returns
     -------

@@ -71,8 +71,8 @@ def test_table_reproduces_the_engines_policy(capsys, params, arguments):
     if model.P0 is None:
         # At the start the success probability is the target (with P0, its average is).
         y0 = float(np.dot(record['statistic'][0], model.x0))
-        assert np.interp(y0, y, record['success_probability'][0]) == pytest.approx(p1,
-                                                                                  rel=1e-8)
+        start = np.interp(y0, y, record['success_probability'][0])
+        assert start == pytest.approx(p1, rel=1e-8)
     failure = np.asarray(record['failure_probability'])
     np.testing.assert_allclose(failure + np.asarray(record['success_probability']), 1.0,
                                atol=1e-12)
