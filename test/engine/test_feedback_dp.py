@@ -40,6 +40,18 @@ def test_grid_error_estimate_bounds_the_error():
     assert coarse.e_min_feedback_zoh_grid_error < 2e-4 * coarse.e_min_feedback_zoh
 
 
+@pytest.mark.parametrize('plant, target, dt', [
+    (drone, {'q1': 1e-6, 'p0': 0.7}, 0.1), (drone, {'p1': 0.3, 'p0': 0.7}, 0.1),
+    (planar, {'p1': 0.85}, 0.1), (kappa_constant, {'p1': 0.9, 'p0': 0.6}, 0.125)])
+def test_grid_error_estimate_bounds_the_error_elsewhere(plant, target, dt):
+    model = plant()
+    coarse = answer(model, sample_time=dt, **target)[0].result
+    fine = answer(model, sample_time=dt, grid_step=0.0025, **target)[0].result
+    error = abs(coarse.e_min_feedback_zoh - fine.e_min_feedback_zoh)
+    assert error <= coarse.e_min_feedback_zoh_grid_error
+    assert coarse.e_min_feedback_zoh_grid_error < 1e-3 * coarse.e_min_feedback_zoh
+
+
 def test_policy_maps_states_to_commands():
     model = planar()
     closed, solver = answer(model, p1=0.8, sample_time=0.1)
