@@ -1,19 +1,26 @@
 """
 Section: the closed-loop (feedback) optimum -- query, policy lookup, trade-off.
 
-* The feedback query (continuous HJB plus the sampled dynamic program and its
-  policy) for a random stable plant with n = 10, m = 3, N = 100 ZOH steps, and
-  how it grows with N and with the grid of the dynamic program.
+Reproduce every figure with ``python bench/run_all.py --only feedback`` (add
+``--quick`` for fewer repetitions); each record carries that command.
+
+* The feedback query ``Solver.feedback`` (continuous HJB, both sampled metrics and
+  the policy) for a random stable plant with n = 10, m = 3, N = 100 ZOH steps:
+  cold (the first query of a new plant: kappa range, HJB profile and transition
+  kernels built), a new target on a warm plant (what a node answers), and the
+  memoized repeat; and ``closed_loop`` with one metric, as the node's policy needs.
+* How one metric's query grows with N and with the grid of the dynamic program
+  (with the grid error estimate of each row).
 * One policy lookup (state estimate -> command) per step, beside the bare
   ``c_k @ x`` it contains, timed interleaved in the same run.
 * The trade-off of 1,000 targets in one call (closed form on a constant-kappa
-  plant, the memoized HJB curve on the drone) against one cached E_min query,
-  and the first call on the drone, which builds the curve.
+  plant, the HJB curve on the drone) against one cached E_min query: warm (the
+  memoized curve) and the first call for the baseline (which builds it).
 
 Ratios are formed per repetition of interleaved measurements (median, min-max).
 """
 
-import time
+import itertools
 
 import numpy as np
 from qeelgs_ros.engine import feedback_tradeoff, Model, Solver
@@ -25,6 +32,7 @@ from . import common
 
 NAME = 'feedback'
 TITLE = 'Closed loop: feedback query, policy lookup, trade-off'
+COMMAND = 'python bench/run_all.py --only feedback'
 STATE_DIM = 10
 INPUTS = 3
 HORIZON = 1.0
@@ -34,29 +42,83 @@ TARGET_QUERY = 0.1
 TARGET_LOOKUP = 50e-6
 TARGET_TRADEOFF_RATIO = 5.0
 TRADEOFF_POINTS = 1000
+#: (steps, grid spacing) of the growth table.
+GROWTH = ((25, 0.01), (50, 0.01), (100, 0.01), (200, 0.01), (100, 0.02), (100, 0.005))
 
 
-def _plant(steps=STEPS):
+def _plant(steps=STEPS, variant=0):
+    """Return the n = 10 plant; ``variant`` scales Sigma by ``1 + variant 1e-9`` (a new plant)."""
     A, B, Sigma = common.stable_system(STATE_DIM, INPUTS, HORIZON, 10.0, seed=110)
-    return Model.create(A=A, B=B, Sigma=Sigma, horizon=HORIZON, w=np.ones(STATE_DIM),
-                        sample_time=HORIZON / steps)
+    return Model.create(A=A, B=B, Sigma=Sigma * (1.0 + variant * 1e-9), horizon=HORIZON,
+                        w=np.ones(STATE_DIM), sample_time=HORIZON / steps)
 
 
-def _query(solver, steps, grid_step=0.01):
+def _query(solver, steps, grid_step=0.01, p1=P1):
     cache = solver.cache
-    return closed_loop(solver.model, cache.effort, cache.horizon(HORIZON), resolve('p1', P1),
+    return closed_loop(solver.model, cache.effort, cache.horizon(HORIZON), resolve('p1', p1),
                        resolve('p0', P0), sampled=cache.sampled(HORIZON, HORIZON / steps),
                        metrics=('zoh',), grid_step=grid_step)
 
 
-def _query_rows(reps, budget):
+def _targets():
+    """Distinct targets near P1: each call is a new question (no memo hit)."""
+    return (P1 + 1e-4 * k for k in itertools.count(1))
+
+
+def _solver_queries(reps, budget):
+    """Cold, new-target and memoized ``Solver.feedback`` and one-metric ``closed_loop``."""
+    variants = itertools.count(1)
+    solvers = {}
+
+    def new_plant():
+        variant = next(variants)
+        solver = Solver(_plant(variant=variant)).warm()
+        solvers['last'] = solver
+        return solver
+
+    pending = [new_plant()]
+
+    def cold():
+        # The plant's Gramians are warm (the node computes them when configured).
+        solver = pending.pop()
+        solver.feedback(p1=P1, p0=P0)
+        pending.append(new_plant())
+
+    warm = Solver(_plant()).warm()
+    warm.feedback(p1=P1, p0=P0)
+    targets, metric_targets = _targets(), _targets()
+
+    def new_target():
+        warm.feedback(p1=next(targets), p0=P0)
+
+    def memo():
+        warm.feedback(p1=P1, p0=P0)
+
+    def one_metric():
+        _query(warm, STEPS, p1=next(metric_targets))
+
+    numbers = {'cold': 1, 'new_target': 1, 'one_metric': 1, 'memo': common.inner_number(memo)}
+    timing = common.interleaved({'cold': cold, 'new_target': new_target, 'memo': memo,
+                                 'one_metric': one_metric}, reps, numbers=numbers,
+                                budget=budget, min_reps=2)
+    result = warm.feedback(p1=P1, p0=P0).result
+    return {'time_s': timing, 'e_min_feedback': result.e_min_feedback,
+            'e_min_feedback_error': result.e_min_feedback_error,
+            'e_min_feedback_zoh': result.e_min_feedback_zoh,
+            'e_min_feedback_zoh_grid_error': result.e_min_feedback_zoh_grid_error,
+            'e_min_feedback_discrete': result.e_min_feedback_discrete, 'method': result.method,
+            'command': COMMAND}
+
+
+def _growth_rows(reps, budget):
     rows = []
-    for steps, grid_step in ((25, 0.01), (50, 0.01), (100, 0.01), (200, 0.01), (100, 0.02),
-                             (100, 0.005)):
+    for steps, grid_step in GROWTH:
         solver = Solver(_plant(steps)).warm()
         answer = _query(solver, steps, grid_step)
-        timing = common.interleaved({'query': lambda: _query(solver, steps, grid_step)}, reps,
-                                    budget=budget, min_reps=2)
+        targets = _targets()
+        timing = common.interleaved(
+            {'query': lambda: _query(solver, steps, grid_step, p1=next(targets))}, reps,
+            numbers={'query': 1}, budget=budget, min_reps=2)
         result = answer.result
         rows.append({'steps': steps, 'grid_step': grid_step,
                      'grid_nodes': answer.policy.grid.size,
@@ -87,7 +149,8 @@ def _lookup(reps, budget):
     per_step = {key: common.summarize([s / policy.steps for s in value['samples']])
                 for key, value in timing.items()}
     return {'per_step_s': per_step, 'ratio_lookup_dot': common.ratio(timing['lookup'],
-                                                                     timing['dot'])}
+                                                                     timing['dot']),
+            'command': COMMAND}
 
 
 def _tradeoff(reps, budget):
@@ -107,64 +170,76 @@ def _tradeoff(reps, budget):
         def curve():
             tradeoff(model, cache.effort, cache.horizon(1.0), base, p1=targets)
 
+        def first():
+            # The first call for the baseline: the memoized curve is built.
+            feedback_tradeoff.clear_memo()
+            curve()
+
         def single():
             solver.min_energy(p1=0.9, p0=0.7)
 
-        numbers = {'curve': common.inner_number(curve), 'single': common.inner_number(single)}
-        timing = common.interleaved({'curve': curve, 'single': single}, reps, numbers=numbers,
-                                    budget=budget, min_reps=2)
+        numbers = {'curve': common.inner_number(curve), 'single': common.inner_number(single),
+                   'first': 1}
+        timing = common.interleaved({'curve': curve, 'first': first, 'single': single}, reps,
+                                    numbers=numbers, budget=budget, min_reps=2)
         out[name] = {'time_s': timing, 'points': TRADEOFF_POINTS,
-                     'ratio_curve_single': common.ratio(timing['curve'], timing['single'])}
-        if name == 'hjb':
-            # The first call for a plant and baseline builds the memoized curve.
-            feedback_tradeoff.clear_memo()
-            start = time.perf_counter()
-            curve()
-            out[name]['first_call_s'] = time.perf_counter() - start
+                     'ratio_curve_single': common.ratio(timing['curve'], timing['single']),
+                     'ratio_first_single': common.ratio(timing['first'], timing['single']),
+                     'command': COMMAND}
     return out
 
 
 def run(quick=False, figures=None):
     """Run the section; returns the JSON-able record."""
     reps, budget = (3, 5.0) if quick else (7, 30.0)
-    rows = _query_rows(reps, budget)
+    queries = _solver_queries(reps, budget)
+    rows = _growth_rows(reps, budget)
     lookup = _lookup(reps, budget)
     curves = _tradeoff(reps, budget)
-    base_row = next(row for row in rows if row['steps'] == STEPS and row['grid_step'] == 0.01)
+    times = queries['time_s']
+    basis = 'absolute time, this machine and run (median)'
     targets = [
-        common.target('feedback_query', f'feedback query, n = {STATE_DIM}, N = {STEPS}',
-                      base_row['time_s']['median'], TARGET_QUERY, 's',
-                      basis='absolute time, this machine and run (median)'),
+        common.target('feedback_query', f'Solver.feedback, new target, n = {STATE_DIM}, '
+                      f'N = {STEPS}', times['new_target']['median'], TARGET_QUERY, 's',
+                      basis=basis),
+        common.target('feedback_query_cold', f'Solver.feedback, first query of a plant, '
+                      f'n = {STATE_DIM}, N = {STEPS}', times['cold']['median'], TARGET_QUERY,
+                      's', basis=basis),
+        common.target('feedback_query_one_metric', 'closed_loop with the policy metric only',
+                      times['one_metric']['median'], TARGET_QUERY, 's', basis=basis),
+        common.target('feedback_query_memo', 'Solver.feedback, the same question again',
+                      times['memo']['median'], TARGET_QUERY, 's', basis=basis),
         common.target('policy_lookup', 'policy lookup per step (state -> command)',
                       lookup['per_step_s']['lookup']['median'], TARGET_LOOKUP, 's',
                       basis='absolute time per step (median)'),
-        common.target('tradeoff_closed_form',
-                      f'trade-off of {TRADEOFF_POINTS} points / one E_min query (constant kappa)',
-                      curves['closed_form']['ratio_curve_single']['median'],
-                      TARGET_TRADEOFF_RATIO, '', basis='ratio, interleaved in one run'),
-        common.target('tradeoff_hjb',
-                      f'trade-off of {TRADEOFF_POINTS} points / one E_min query (HJB, drone)',
-                      curves['hjb']['ratio_curve_single']['median'], TARGET_TRADEOFF_RATIO, '',
-                      basis='ratio, interleaved in one run'),
     ]
+    for name, text in (('closed_form', 'constant kappa'), ('hjb', 'HJB, drone')):
+        for key, when in (('curve', 'memoized curve'), ('first', 'first call')):
+            targets.append(common.target(
+                f'tradeoff_{name}_{key}',
+                f'trade-off of {TRADEOFF_POINTS} points / one E_min query ({text}, {when})',
+                curves[name][f'ratio_{key}_single']['median'], TARGET_TRADEOFF_RATIO, '',
+                basis='ratio, interleaved in one run'))
     table = [{'steps': row['steps'], 'grid_step': row['grid_step'],
               'grid_nodes': row['grid_nodes'],
               'time_median_s': row['time_s']['median'], 'time_min_s': row['time_s']['min'],
               'time_max_s': row['time_s']['max'], 'e_min_feedback_zoh': row['e_min_feedback_zoh'],
               'grid_error': row['grid_error']} for row in rows]
-    query_time = common.fmt_summary(base_row['time_s'])
-    lookup_time = common.fmt_summary(lookup['per_step_s']['lookup'])
-    lookup_ratio = common.fmt_ratio(lookup['ratio_lookup_dot'])
-    closed_ratio = common.fmt_ratio(curves['closed_form']['ratio_curve_single'])
-    hjb_ratio = common.fmt_ratio(curves['hjb']['ratio_curve_single'])
-    first_call = curves['hjb']['first_call_s']
-    summary = (f'Feedback query n = {STATE_DIM}, N = {STEPS}: {query_time}; lookup per step '
-               f'{lookup_time} ({lookup_ratio} x a bare c_k @ x); trade-off of '
-               f'{TRADEOFF_POINTS} points / one E_min query: closed form {closed_ratio}, '
-               f'HJB {hjb_ratio} (first call, building the curve: {first_call:.3g} s).')
+    summary = (
+        f'Solver.feedback, n = {STATE_DIM}, N = {STEPS}: new target '
+        f'{common.fmt_summary(times["new_target"])}, first query of a plant '
+        f'{common.fmt_summary(times["cold"])}, memoized {common.fmt_summary(times["memo"])}; '
+        f'one metric {common.fmt_summary(times["one_metric"])}. Lookup per step '
+        f'{common.fmt_summary(lookup["per_step_s"]["lookup"])} '
+        f'({common.fmt_ratio(lookup["ratio_lookup_dot"])} x a bare c_k @ x). Trade-off of '
+        f'{TRADEOFF_POINTS} points / one E_min query: closed form '
+        f'{common.fmt_ratio(curves["closed_form"]["ratio_curve_single"])} (first call '
+        f'{common.fmt_ratio(curves["closed_form"]["ratio_first_single"])}), HJB '
+        f'{common.fmt_ratio(curves["hjb"]["ratio_curve_single"])} (first call '
+        f'{common.fmt_ratio(curves["hjb"]["ratio_first_single"])}). Reproduce: {COMMAND}.')
     return {'title': TITLE, 'quick': quick, 'environment': common.environment(),
-            'summary': summary, 'targets': targets, 'table': table, 'lookup': lookup,
-            'tradeoff': curves}
+            'summary': summary, 'targets': targets, 'table': table, 'queries': queries,
+            'lookup': lookup, 'tradeoff': curves, 'command': COMMAND}
 
 
 if __name__ == '__main__':
