@@ -9,7 +9,9 @@ carries a whole family of multipliers (rows of the same grid), which traces
 the curve parametrically: each multiplier lambda gives a point
 ``(q(lambda), V(lambda) - lambda q(lambda))`` (the policy's miss probability
 and energy); a cubic spline in ``log q`` gives each target's energy on each
-level, extrapolated over the levels like a single query.
+of two levels (:data:`CURVE_LEVELS`), combined by Richardson extrapolation.  The
+spline of the family bounds the curve's accuracy (about 1e-4 relative against
+single queries), so coarser levels and grid than a single query's suffice.
 """
 
 from dataclasses import dataclass
@@ -22,6 +24,7 @@ from scipy.special import ndtr, ndtri
 
 from . import feedback_hjb
 from .equality import Probability
+from .feedback_grid import Grid
 from .feedback_memo import array_key, Memo
 from .feedback_reduction import is_reachable, kappa_range, terminal_frame
 from .model import ModelError, numbers
@@ -34,6 +37,11 @@ FAMILY = 24
 SCAN = 25
 #: Nodes of the dense grid in ``log q`` on which a memoized curve is tabulated.
 CURVE_POINTS = 8193
+#: Slices of the two Richardson levels of a curve, and the spacing of its grid.  The
+#: curve's error is its family's interpolation (about 1e-4 relative, against single
+#: queries); finer levels and grids than these change it by less than 1e-6.
+CURVE_LEVELS = (32, 64)
+CURVE_STEP = feedback_hjb.HJB_STEP
 _SETUPS = Memo()
 _CURVES = Memo()
 _SQRT2 = math.sqrt(2.0)
@@ -160,15 +168,22 @@ class _Curve:
         return np.interp(log_miss, self.log_miss, self.energy)
 
 
+def _curve_grid(frame):
+    """Return the grid of the curves: :data:`CURVE_STEP`, covering the start and 0."""
+    margin = 9.0 + 6.0 * math.sqrt(frame.spread)
+    return Grid.covering(min(frame.start, 0.0), max(frame.start, 0.0), step=CURVE_STEP,
+                         margin=margin, anchor=frame.start)
+
+
 def _build_curve(prof, frame, low_miss, high_miss):
-    grid = feedback_hjb.hjb_grid(prof, frame.start, frame.spread)
+    grid = _curve_grid(frame)
     lams = _family(prof, frame, grid, low_miss, high_miss)
     dense = np.linspace(math.log(low_miss), math.log(high_miss), CURVE_POINTS)
     levels = []
-    for level in feedback_hjb.LEVELS:
+    for level in CURVE_LEVELS:
         log_miss, energy = _curve(prof, frame, grid, lams, level)
         levels.append(scipy.interpolate.CubicSpline(log_miss, energy)(dense))
-    energy = levels[2] + (levels[2] - levels[1]) / 3.0
+    energy = levels[1] + (levels[1] - levels[0]) / 3.0
     return _Curve(low=low_miss, high=high_miss, log_miss=dense, energy=energy)
 
 
@@ -194,7 +209,7 @@ def _hjb_energies(setup, direction, frame, target_miss):
 
 def _hjb_reach(prof, frame, budgets):
     """Return the normalized miss probability each budget reaches (finest level)."""
-    grid = feedback_hjb.hjb_grid(prof, frame.start, frame.spread)
+    grid = _curve_grid(frame)
     lams = _family(prof, frame, grid, frame.base.q, frame.base.q, float(budgets.max()))
     log_miss, energy = _curve(prof, frame, grid, lams, feedback_hjb.LEVELS[-1])
     order = np.argsort(energy)
