@@ -3,34 +3,16 @@
 import csv
 import json
 import math
-import os
 import subprocess
 import sys
 
+from offline_runs import CONFIG, DRONE, run, run_json
 import pytest
 
 from qeelgs_ros.cli.main import main
 from qeelgs_ros.cli.records import FEEDBACK_KEYS, FEEDBACK_SAMPLED_KEYS
 from qeelgs_ros.engine import Solver
 from qeelgs_ros.params import load_model
-from support.paths import ROOT
-
-CONFIG = os.path.join(ROOT, 'config', '')
-DRONE = CONFIG + 'drone_altitude.yaml'
-
-
-def run(capsys, *argv):
-    code = main(list(argv))
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
-def run_json(capsys, *argv):
-    code, out, err = run(capsys, *argv, '--json')
-    assert code == 0, err
-    lines = out.strip().splitlines()
-    assert len(lines) == 1
-    return json.loads(lines[0])
 
 
 def test_energy_json_matches_the_engine(capsys):

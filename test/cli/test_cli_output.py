@@ -11,19 +11,10 @@ import json
 import subprocess
 import sys
 
-from qeelgs_ros.cli.main import main
+from offline_runs import DRONE, PLANAR, run
+
 from qeelgs_ros.engine import Solver
 from qeelgs_ros.params import load_model
-from support.paths import CONFIG
-
-PLANAR = CONFIG + '/planar_base.yaml'
-DRONE = CONFIG + '/drone_altitude.yaml'
-
-
-def run(capsys, *argv):
-    code = main(list(argv))
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def test_csv_dash_writes_the_rows_to_stdout_and_the_summary_to_stderr(capsys):

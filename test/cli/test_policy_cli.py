@@ -7,32 +7,18 @@ y, command = alpha times the step's direction) and compared with
 """
 
 import csv
-import json
-import os
 
 import numpy as np
+from offline_runs import DRONE, PLANAR, run, run_json
 import pytest
 
 from qeelgs_ros.cli.main import main
 from qeelgs_ros.engine import Solver
 from qeelgs_ros.params import load_model
-from support.paths import ROOT
-
-CONFIG = os.path.join(ROOT, 'config', '')
-DRONE = CONFIG + 'drone_altitude.yaml'
-PLANAR = CONFIG + 'planar_base.yaml'
-
-
-def run(capsys, *argv):
-    code = main(list(argv))
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def policy_json(capsys, *argv):
-    code, out, err = run(capsys, 'policy', *argv, '--json')
-    assert code == 0, err
-    return json.loads(out)
+    return run_json(capsys, 'policy', *argv)
 
 
 def table_command(record, k, x):

@@ -1,32 +1,20 @@
 """``qeelgs tradeoff``: both curves from one call, the text table, the figure, errors."""
 
-import json
 import math
-import os
 
 import numpy as np
+from offline_runs import DRONE, run, run_json
 import pytest
 
 from qeelgs_ros.cli.main import main
 from qeelgs_ros.engine import Solver
 from qeelgs_ros.params import load_model
-from support.paths import ROOT
 
-CONFIG = os.path.join(ROOT, 'config', '')
-DRONE = CONFIG + 'drone_altitude.yaml'
 TARGETS = '0.6,0.8,0.9,0.99'
 
 
-def run(capsys, *argv):
-    code = main(list(argv))
-    out, err = capsys.readouterr()
-    return code, out, err
-
-
 def tradeoff_json(capsys, *argv):
-    code, out, err = run(capsys, 'tradeoff', *argv, '--json')
-    assert code == 0, err
-    return json.loads(out)
+    return run_json(capsys, 'tradeoff', *argv)
 
 
 def test_json_is_the_solvers_curve(capsys):
