@@ -234,3 +234,18 @@ def test_both_searches_of_the_minimization_agree(monkeypatch, gain):
     bisection = feedback_dp._minimize(grid, values, gain)
     for first, second in zip(window, bisection):
         np.testing.assert_array_equal(first, second)
+
+
+@pytest.mark.parametrize('plant, target', [(planar, {'p1': 0.85}),
+                                           (drone, {'q1': 1e-6, 'p0': 0.7})])
+def test_the_second_metric_equals_its_own_search(plant, target):
+    # The metric computed second starts from the first's multiplier (or reuses it when
+    # the chains agree); computed first, it searches for its own.
+    both = answer(plant(), sample_time=0.1, mode='zoh', metrics=('zoh', 'discrete'),
+                  **target)[0].result
+    alone = answer(plant(), sample_time=0.1, mode='discrete', metrics=('discrete',),
+                   **target)[0].result
+    assert both.e_min_feedback_discrete == pytest.approx(alone.e_min_feedback_discrete,
+                                                         rel=1e-9)
+    assert both.e_min_feedback_discrete_grid_error <= 2 * max(
+        alone.e_min_feedback_discrete_grid_error, 1e-12 * alone.e_min_feedback_discrete)
