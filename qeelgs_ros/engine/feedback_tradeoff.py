@@ -32,8 +32,11 @@ from .results import Record
 
 __all__ = ['clear_memo', 'kl_array', 'TradeoffResult', 'tradeoff']
 
-#: Multipliers of the parametric family per direction, and of the scan that places it.
+#: Multipliers of the parametric family per direction (at least), and of the scan that
+#: places it; a wide range gets more, at most FAMILY_SPACING apart in ``log lambda`` (the
+#: spline through them is the curve's accuracy: about 1e-5 relative at that spacing).
 FAMILY = 24
+FAMILY_SPACING = 0.3
 SCAN = 25
 #: Nodes of the dense grid in ``log q`` on which a memoized curve is tabulated.
 CURVE_POINTS = 8193
@@ -124,7 +127,8 @@ def _family(prof, frame, grid, low_miss, high_miss, high_energy=0.0):
     Multipliers whose misses cover ``[low_miss, high_miss]`` and energies reach ``high_energy``.
 
     A broad geometric scan on the coarsest level picks the range; the family is
-    :data:`FAMILY` multipliers spaced geometrically over it.
+    at least :data:`FAMILY` multipliers spaced geometrically over it, at most
+    :data:`FAMILY_SPACING` apart in ``log lambda``.
     """
     coarse = prof.coarsened(feedback_hjb.LEVELS[-1] // feedback_hjb.LEVELS[0])
     theta = float((prof.gain / prof.noise).max())
@@ -138,7 +142,8 @@ def _family(prof, frame, grid, low_miss, high_miss, high_energy=0.0):
         raise ModelError('p1', 'a target or budget lies beyond the range of the HJB '
                          'solver (multipliers up to 1e10 kappa_min)')
     high = scan[min(int(covered[0]) + 1, SCAN - 1)]
-    return np.geomspace(low, high, FAMILY)
+    count = max(FAMILY, int(math.ceil(math.log(high / low) / FAMILY_SPACING)) + 1)
+    return np.geomspace(low, high, count)
 
 
 def _curve(prof, frame, grid, lams, level):

@@ -14,7 +14,7 @@ import math
 from hypothesis import given, HealthCheck, settings, strategies as st
 import numpy as np
 import pytest
-from qeelgs_ros.engine import feedback_hjb
+from qeelgs_ros.engine import feedback_hjb, feedback_tradeoff
 from qeelgs_ros.engine import Model, ModelError, Solver
 from qeelgs_ros.engine.equality import Probability, resolve
 from qeelgs_ros.engine.feedback import closed_loop
@@ -463,3 +463,17 @@ def test_memo_keys_follow_the_plant():
     assert same.kappa_min == pytest.approx(first.kappa_min, rel=1e-12)
     assert other.kappa_min == pytest.approx(2.0 * first.kappa_min, rel=1e-9)
     assert other.kappa_max == pytest.approx(2.0 * first.kappa_max, rel=1e-9)
+
+
+def test_a_curve_extended_over_a_wide_range_keeps_its_accuracy():
+    # A tail target first widens the memoized curve to q1 = 1e-6; targets near p0 read
+    # from it must still match single queries (the family is denser for a wide range).
+    model = drone()
+    solver = Solver(model).warm()
+    feedback_tradeoff.clear_memo()
+    solver.tradeoff(q1=[1e-6], p0=0.7)
+    targets = [0.72, 0.8, 0.95, 0.999]
+    curve = solver.tradeoff(p1=targets, p0=0.7)
+    for p1, e_fb in zip(targets, curve.e_feedback):
+        single = solver.feedback(p1=p1, p0=0.7).result
+        assert e_fb == pytest.approx(single.e_min_feedback, rel=1e-4)
