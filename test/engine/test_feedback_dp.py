@@ -40,6 +40,18 @@ def test_grid_error_estimate_bounds_the_error():
     assert coarse.e_min_feedback_zoh_grid_error < 2e-4 * coarse.e_min_feedback_zoh
 
 
+@pytest.mark.parametrize('plant, target, dt', [
+    (drone, {'q1': 1e-6, 'p0': 0.7}, 0.1), (drone, {'p1': 0.3, 'p0': 0.7}, 0.1),
+    (planar, {'p1': 0.85}, 0.1), (kappa_constant, {'p1': 0.9, 'p0': 0.6}, 0.125)])
+def test_grid_error_estimate_bounds_the_error_elsewhere(plant, target, dt):
+    model = plant()
+    coarse = answer(model, sample_time=dt, **target)[0].result
+    fine = answer(model, sample_time=dt, grid_step=0.0025, **target)[0].result
+    error = abs(coarse.e_min_feedback_zoh - fine.e_min_feedback_zoh)
+    assert error <= coarse.e_min_feedback_zoh_grid_error
+    assert coarse.e_min_feedback_zoh_grid_error < 1e-3 * coarse.e_min_feedback_zoh
+
+
 def test_policy_maps_states_to_commands():
     model = planar()
     closed, solver = answer(model, p1=0.8, sample_time=0.1)
@@ -195,3 +207,45 @@ def test_family_root_of_a_known_function():
     assert found.slope == pytest.approx(-1.0, rel=1e-8)
     with pytest.raises(ArithmeticError):
         feedback_root.family_root(lambda x: (np.ones_like(x), x), sweep, 0.0)
+
+
+@pytest.mark.parametrize('size', [1, 2, 5, 64, 601])
+@pytest.mark.parametrize('gain', [1e-4, 0.01, 0.5])
+def test_bisection_minimizer_equals_the_brute_force_one(size, gain):
+    grid = Grid(start=-3.0, step=0.01, size=size)
+    z = grid.points
+    rng = np.random.default_rng(size)
+    # Nonconvex rows: a give-up step, a random walk, a smooth ramp.
+    values = np.stack([5.0 * (z < 0) * np.exp(-z ** 2) + 0.1 * np.sin(7.0 * z),
+                       0.05 * np.cumsum(rng.standard_normal(size)), 3.0 * np.tanh(z)])
+    cost = values[:, np.newaxis, :] + (z[:, np.newaxis] - z[np.newaxis, :]) ** 2 / (2 * gain)
+    np.testing.assert_array_equal(feedback_dp._monotone_argmin(values, grid.step, gain),
+                                  np.argmin(cost, axis=2))
+
+
+@pytest.mark.parametrize('gain', [1e-3, 0.05, 0.5])
+def test_both_searches_of_the_minimization_agree(monkeypatch, gain):
+    grid = Grid(start=-9.0, step=0.01, size=1801)
+    z = grid.points
+    values = np.stack([8.0 * (z < 0) * np.exp(-0.3 * z ** 2), 1.5 * (1.0 - np.tanh(z))])
+    monkeypatch.setattr(feedback_dp, 'WINDOW_LIMIT', 10 ** 9)
+    window = feedback_dp._minimize(grid, values, gain)
+    monkeypatch.setattr(feedback_dp, 'WINDOW_LIMIT', 1)
+    bisection = feedback_dp._minimize(grid, values, gain)
+    for first, second in zip(window, bisection):
+        np.testing.assert_array_equal(first, second)
+
+
+@pytest.mark.parametrize('plant, target', [(planar, {'p1': 0.85}),
+                                           (drone, {'q1': 1e-6, 'p0': 0.7})])
+def test_the_second_metric_equals_its_own_search(plant, target):
+    # The metric computed second starts from the first's multiplier (or reuses it when
+    # the chains agree); computed first, it searches for its own.
+    both = answer(plant(), sample_time=0.1, mode='zoh', metrics=('zoh', 'discrete'),
+                  **target)[0].result
+    alone = answer(plant(), sample_time=0.1, mode='discrete', metrics=('discrete',),
+                   **target)[0].result
+    assert both.e_min_feedback_discrete == pytest.approx(alone.e_min_feedback_discrete,
+                                                         rel=1e-9)
+    assert both.e_min_feedback_discrete_grid_error <= 2 * max(
+        alone.e_min_feedback_discrete_grid_error, 1e-12 * alone.e_min_feedback_discrete)
