@@ -5,9 +5,10 @@ Parse: a dense random plant of n = 200 and 1000 states (``A``, ``Sigma`` n x n,
 ``B`` n x 3, row-major lists of 17-digit numbers, ten to a line) written as a
 ROS 2 parameter file, read by :func:`read_document` (libyaml's parser with
 rcl's number rules) and by the same rules on PyYAML's pure-Python loader,
-interleaved in the same run.  Start-up: ``qeelgs energy`` on the n = 2 drone
-file against ``python -c "import numpy, scipy.linalg"``, interleaved
-subprocesses, as a per-repetition ratio.  Large file: ``qeelgs energy`` on the
+interleaved in the same run.  Start-up: ``qeelgs energy --open-loop`` (the
+closed-loop optimum is a computation of its own, measured in the feedback
+section) on the n = 2 drone file against ``python -c "import numpy, scipy.linalg"``, interleaved
+subprocesses, as a per-repetition ratio.  Large file: ``qeelgs energy --open-loop`` on the
 n = 1000 file (a subprocess: start-up, parse, Gramians, answer) against the
 floor of one ``scipy.linalg.expm`` of the plant's 2n x 2n Van Loan block plus
 the parse, both in the same run (full mode only).
@@ -99,7 +100,7 @@ def _run(command):
 
 
 def _startup(reps):
-    energy = _command() + ['energy', '--params', DRONE, '--p0', '0.7', '--p1', '0.9']
+    energy = _command() + ['energy', '--params', DRONE, '--p0', '0.7', '--p1', '0.9', '--open-loop']
     imports = [sys.executable, '-c', 'import numpy, scipy.linalg']
     timing = common.interleaved({'qeelgs_energy': _run(energy), 'imports': _run(imports)},
                                 reps, numbers={'qeelgs_energy': 1, 'imports': 1})
@@ -115,13 +116,14 @@ def _large_file(path, n, reps):
     def floor():
         read_document(path)
         scipy.linalg.expm(block)
-    energy = _command() + ['energy', '--params', path, '--p0', '0.5', '--p1', '0.9']
+    energy = _command() + ['energy', '--params', path, '--p0', '0.5', '--p1', '0.9',
+                            '--open-loop']
     timing = common.interleaved({'qeelgs_energy': _run(energy), 'expm_and_parse': floor},
                                 reps, numbers={'qeelgs_energy': 1, 'expm_and_parse': 1},
                                 warmup=False, min_reps=1)
     return {'n': n, 'time_s': timing,
             'ratio': common.ratio(timing['qeelgs_energy'], timing['expm_and_parse']),
-            'command': f'qeelgs energy --params plant_{n}.yaml --p0 0.5 --p1 0.9'}
+            'command': f'qeelgs energy --params plant_{n}.yaml --p0 0.5 --p1 0.9 --open-loop'}
 
 
 def run(quick=False, figures=None):

@@ -33,11 +33,14 @@ def energy(args):
     query = {'p1': args.p1, 'q1': args.q1, 'p0': args.p0, 'q0': args.q0, 'w': args.w,
              'horizon': args.horizon}
     result = solver.min_energy(**query)
-    try:
-        feedback = solver.feedback(**query).result
-    except ModelError as error:
-        # The open-loop answer stands; the closed loop says why it is absent.
-        feedback = f'closed-loop figures absent: {error}'
+    if args.open_loop:
+        feedback = 'closed-loop figures not computed (--open-loop)'
+    else:
+        try:
+            feedback = solver.feedback(**query).result
+        except ModelError as error:
+            # The open-loop answer stands; the closed loop says why it is absent.
+            feedback = f'closed-loop figures absent: {error}'
     emit('energy', energy_record(result, feedback), args.json)
     return 0
 
@@ -94,4 +97,8 @@ def register(subparsers, parent):
         options.add_query(sub)
         if name == 'plan':
             options.add_csv(sub)
+        if name == 'energy':
+            sub.add_argument('--open-loop', action='store_true',
+                             help='only the open-loop figures (the closed-loop optimum, which '
+                                  'solves a dynamic program, is not computed)')
         sub.set_defaults(handler=handler)

@@ -16,9 +16,7 @@ from .cache import (GramianCache, HorizonGramians, MAX_NORM_HORIZON,  # noqa: F4
 from .control import ContinuousControl, zoh_sequence
 from .equality import gap_error, min_energy, Probability, quantile_gap, quantile_reach, resolve
 from .errors import ModelError, NumericalLimitError
-from .feedback import closed_loop
 from .feedback_memo import array_key, Memo
-from .feedback_tradeoff import tradeoff
 from .inputs import as_count, as_scalar, is_empty
 from .model import (MAX_STEPS, Model, request_direction, request_horizon, request_sample_time,
                     steps_for)
@@ -345,6 +343,8 @@ class Solver:
                         None if sampled is None else dt, mode, max_command)
 
         def build():
+            # Imported on use: scipy.optimize and scipy.interpolate stay out of start-up.
+            from .feedback import closed_loop
             return closed_loop(self.model, self.cache.effort, self.cache.horizon(
                 terminal.horizon), target, base, w=terminal.w, sampled=sampled, mode=mode,
                 max_command=max_command)
@@ -370,6 +370,7 @@ class Solver:
         terminal = self._terminal(w, horizon)
         terminal.check_resolved()
         base, _ = self._baseline(terminal, p0, q0)
+        from .feedback_tradeoff import tradeoff
         return tradeoff(self.model, self.cache.effort, self.cache.horizon(terminal.horizon),
                         base, w=terminal.w, p1=p1, q1=q1, energy=energy)
 

@@ -20,7 +20,6 @@ from .outcome import Check, paths_for_events, SE_MULTIPLE, statistical
 from .request import check_paths, DEFAULT_PATHS, seed_sequence
 from .simulations import cached
 from .. import simulation
-from ..engine.feedback import closed_loop
 from ..simulation.closed_loop import ENERGY, simulate_feedback
 
 __all__ = ['check_feedback', 'ClosedLoopRun', 'cost', 'feedback_answer', 'FEEDBACK_GAIN',
@@ -56,6 +55,8 @@ def feedback_answer(setup, mode='zoh'):
     solver = setup.solver
     cache = solver.cache
     horizon = setup.model.horizon
+    # Imported on use: the closed-loop solvers (scipy.optimize) stay out of start-up.
+    from ..engine.feedback import closed_loop
     return closed_loop(setup.model, cache.effort, cache.horizon(horizon), setup.target,
                        setup.baseline, sampled=cache.sampled(horizon, setup.sample_time),
                        mode=mode, metrics=(mode,))
