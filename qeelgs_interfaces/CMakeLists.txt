@@ -18,6 +18,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "srv/ComputeSnr.srv"
   "srv/ComputeProbability.srv"
   "srv/PlanTrajectory.srv"
+  "srv/ComputeTradeoff.srv"
   "action/ExecutePlan.action"
   "action/Validate.action"
   DEPENDENCIES std_msgs builtin_interfaces action_msgs

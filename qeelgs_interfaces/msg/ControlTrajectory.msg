@@ -18,3 +18,4 @@ float64 target_shift    # terminal mean shift the plan was asked for, z_gap sqrt
 float64 horizon         # horizon T [s]
 float64[] w             # weight vector (length n) of the scalar w^T x
 float64 threshold       # event threshold a of {w^T x(T) >= a}
+float64 rel_error_estimate  # estimated relative error of e_min (and of the commands)

@@ -14,7 +14,9 @@ Three directions:
 The mapping of result fields to message fields is by name: a field the
 message type does not have is skipped, one the result does not have keeps
 its default.  An engine value of None (no sample time configured) becomes NaN
-in a ``float64`` field and 0 in an integer one.
+in a ``float64`` field and 0 in an integer one.  The closed-loop figures of
+ComputeMinEnergy (:data:`FEEDBACK_FIELDS`) come from a second result, the
+solver's ``FeedbackResult``, and are NaN when the request did not ask for them.
 """
 
 import array
@@ -25,6 +27,7 @@ import numpy as np
 
 from ..cli.records import SAMPLED_KEYS, tidy_record  # noqa: F401 - SAMPLED_KEYS re-exported
 from ..engine import ModelError
+from ..engine.feedback_tradeoff import TradeoffResult
 from ..engine.results import EnergyResult, PlanResult, ProbabilityResult, SnrResult
 
 #: Result record type of each ``qeelgs`` subcommand.
@@ -33,9 +36,21 @@ RESULT_TYPES = {
     'snr': SnrResult,
     'probability': ProbabilityResult,
     'plan': PlanResult,
+    'tradeoff': TradeoffResult,
 }
 #: Plan modes with their engine names; an empty ``mode`` means 'zoh'.
 DEFAULT_MODE = 'zoh'
+#: ExecutePlan's closed-loop modes and the metric of their policy.
+FEEDBACK_MODES = {'feedback': 'zoh', 'feedback_discrete': 'discrete'}
+#: The closed-loop figures of ComputeMinEnergy, copied from the solver's FeedbackResult.
+FEEDBACK_FIELDS = ('e_min_feedback', 'e_min_feedback_error', 'e_min_feedback_zoh',
+                   'e_min_feedback_zoh_grid_error', 'e_min_feedback_discrete',
+                   'e_min_feedback_discrete_grid_error', 'kl_floor', 'kappa_min', 'kappa_max',
+                   'feedback_ratio')
+#: Those of them that need a sample time (left out of a record when absent, as offline).
+FEEDBACK_SAMPLED_FIELDS = FEEDBACK_FIELDS[2:6]
+#: Largest number of points of one ComputeTradeoff request.
+MAX_TRADEOFF_POINTS = 100_000
 #: Message text of a successful answer.
 OK = 'ok'
 
@@ -70,6 +85,15 @@ def given_vector(values, state_dim, field='w'):
     return np.asarray(values, dtype=float)
 
 
+def given_array(values, field, limit=MAX_TRADEOFF_POINTS):
+    """Return a request array for the engine: empty means "not given" (None); at most ``limit``."""
+    if len(values) == 0:
+        return None
+    if len(values) > limit:
+        raise ModelError(field, f'at most {limit} numbers, got {len(values)}')
+    return np.asarray(values, dtype=float)
+
+
 def energy_kwargs(request, state_dim):
     """Keyword arguments of :meth:`Solver.min_energy` from a ComputeMinEnergy request."""
     return {'p1': given(request.p1), 'q1': given(request.q1), 'p0': given(request.p0),
@@ -99,6 +123,26 @@ def plan_kwargs(request, state_dim):
             'q0': given(request.q0), 'w': given_vector(request.w, state_dim),
             'horizon': given(request.horizon), 'sample_time': given(request.sample_time),
             'mode': request.mode or DEFAULT_MODE}
+
+
+def feedback_kwargs(goal, state_dim):
+    """
+    Keyword arguments of :meth:`Solver.feedback` from an ExecutePlan goal in a feedback mode.
+
+    ``feedback`` and ``feedback_discrete`` ask for the policy of the ``zoh`` and
+    the ``discrete`` metric.
+    """
+    kwargs = plan_kwargs(goal, state_dim)
+    kwargs['mode'] = FEEDBACK_MODES[kwargs['mode']]
+    return kwargs
+
+
+def tradeoff_kwargs(request, state_dim):
+    """Keyword arguments of :meth:`Solver.tradeoff` from a ComputeTradeoff request."""
+    return {'p1': given_array(request.p1, 'p1'), 'q1': given_array(request.q1, 'q1'),
+            'energy': given_array(request.energy, 'energy'), 'p0': given(request.p0),
+            'q0': given(request.q0), 'w': given_vector(request.w, state_dim),
+            'horizon': given(request.horizon)}
 
 
 def probability_request_kwargs(request):
@@ -134,7 +178,7 @@ def _converted(kind, value):
     raise TypeError(f'cannot convert a result value to the message type {kind}')
 
 
-def fill(msg, result, skip=()):
+def fill(msg, result, skip=(), absent=None):
     """
     Copy every field of ``result`` that ``msg`` also has into ``msg``; return ``msg``.
 
@@ -146,6 +190,9 @@ def fill(msg, result, skip=()):
         An :class:`EnergyResult`, :class:`SnrResult`, ... (any object with attributes).
     skip : iterable of str
         Field names to leave alone.
+    absent : float, optional
+        Value of the ``float64`` fields that ``result`` does not have (None:
+        they keep their value).
 
     Returns
     -------
@@ -153,7 +200,11 @@ def fill(msg, result, skip=()):
 
     """
     for name, kind in _fields(type(msg)):
-        if name in skip or not hasattr(result, name):
+        if name in skip:
+            continue
+        if not hasattr(result, name):
+            if absent is not None and kind in _FLOAT_TYPES:
+                setattr(msg, name, absent)
             continue
         setattr(msg, name, _converted(kind, getattr(result, name)))
     return msg
@@ -172,10 +223,23 @@ def _fields(msg_type):
 
 
 def success(response, result, message=OK):
-    """Fill a service response from an engine result and mark it successful."""
-    fill(response, result, skip=('success', 'message'))
+    """
+    Fill a service response from an engine result and mark it successful.
+
+    A number the result does not have is NaN (the closed-loop figures of an
+    energy answer without them).
+    """
+    fill(response, result, skip=('success', 'message'), absent=math.nan)
     response.success = True
     response.message = getattr(result, 'reason', '') or message
+    return response
+
+
+def fill_feedback(response, result):
+    """Copy the closed-loop figures (:data:`FEEDBACK_FIELDS`) of a FeedbackResult; return it."""
+    for name in FEEDBACK_FIELDS:
+        value = getattr(result, name)
+        setattr(response, name, math.nan if value is None else float(value))
     return response
 
 
@@ -296,9 +360,11 @@ def missing_keys(kind):
 
 def _source_type(kind):
     from qeelgs_interfaces.msg import ControlTrajectory
-    from qeelgs_interfaces.srv import ComputeMinEnergy, ComputeProbability, ComputeSnr
+    from qeelgs_interfaces.srv import (ComputeMinEnergy, ComputeProbability, ComputeSnr,
+                                       ComputeTradeoff)
     return {'energy': ComputeMinEnergy.Response, 'snr': ComputeSnr.Response,
-            'probability': ComputeProbability.Response, 'plan': ControlTrajectory}[kind]
+            'probability': ComputeProbability.Response, 'plan': ControlTrajectory,
+            'tradeoff': ComputeTradeoff.Response}[kind]
 
 
 #: Record keys derived exactly from other response fields or from the request.
@@ -307,6 +373,7 @@ _DERIVED = {
     'snr': ('reason',),
     'probability': ('energy',),
     'plan': (),
+    'tradeoff': (),
 }
 
 
@@ -316,11 +383,11 @@ def record_from_response(kind, response, energy=None):
 
     Parameters
     ----------
-    kind : {'energy', 'snr', 'probability', 'plan'}
+    kind : {'energy', 'snr', 'probability', 'plan', 'tradeoff'}
         The offline subcommand whose record is wanted.
     response : service response
-        A successful ComputeMinEnergy, ComputeSnr, ComputeProbability or
-        PlanTrajectory response.
+        A successful ComputeMinEnergy, ComputeSnr, ComputeProbability,
+        PlanTrajectory or ComputeTradeoff response.
     energy : float, optional
         The request's energy budget (``probability``; the response does not echo it).
 
@@ -329,7 +396,11 @@ def record_from_response(kind, response, energy=None):
     dict
         Non-finite numbers are None, sampled-data keys without a value and an
         empty ``reason`` are left out, exactly as offline.  Keys the interface
-        does not carry (see :func:`missing_keys`) are absent.
+        does not carry (see :func:`missing_keys`) are absent.  An energy answer
+        with closed-loop figures (``feedback: true``) has the keys of
+        :data:`FEEDBACK_FIELDS` last (the sampled ones only when present); a
+        trade-off's arrays that the request did not ask for are None, as in
+        ``TradeoffResult.to_dict()``.
 
     """
     source = response.trajectory if kind == 'plan' else response
@@ -348,6 +419,13 @@ def record_from_response(kind, response, energy=None):
             record[name] = '' if ok else response.message
         elif name == 'energy' and kind == 'probability' and energy is not None:
             record[name] = float(energy)
+    if kind == 'energy' and not math.isnan(response.e_min_feedback):
+        for name in FEEDBACK_FIELDS:
+            value = _plain(getattr(response, name))
+            if value is not None or name not in FEEDBACK_SAMPLED_FIELDS:
+                record[name] = value
+    if kind == 'tradeoff':
+        return {name: value if value != [] else None for name, value in record.items()}
     if kind == 'plan':
         rows = trajectory_rows(source)
         record['u'] = [[_plain(float(x)) for x in row] for row in rows]

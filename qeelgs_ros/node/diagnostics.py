@@ -24,6 +24,8 @@ class Stats:
         self.refused = 0
         self.internal_errors = 0
         self.plans_executed = 0
+        self.estimates_predicted = 0
+        self.estimates_stale = 0
         self.last_error = ''
 
     def count(self, error=None, internal=False):
@@ -34,6 +36,12 @@ class Stats:
                 self.refused += 1
                 self.last_error = error
                 self.internal_errors += internal
+
+    def count_estimates(self, predicted, stale):
+        """Count the predicted (and, of those, stale) states of a feedback execution."""
+        with self._lock:
+            self.estimates_predicted += predicted
+            self.estimates_stale += stale
 
     def note(self, error=None, plan_done=False):
         """Remember an error that is not a request's, or count an executed plan."""
@@ -102,6 +110,8 @@ class DiagnosticsCallbacks:
             'requests_served': stats.requests,
             'requests_refused': stats.refused,
             'plans_executed': stats.plans_executed,
+            'estimates_predicted': stats.estimates_predicted,
+            'estimates_stale': stats.estimates_stale,
             'plan_active': str(self._plan_slot.busy).lower(),
             'validation_active': str(self._validate_slot.busy).lower(),
         })

@@ -17,6 +17,13 @@ The stream keeps three promises to a controller:
 With ``joints`` set, every plan is also published as a JointTrajectory on
 ``~/joint_trajectory``, and an early end publishes a one-point trajectory
 with the final command, stamped zero ("now").
+
+The feedback modes (``feedback``, ``feedback_discrete``) keep the same
+promises; instead of a plan they compute each step's command from the state
+of that step with the solver's policy (:mod:`.command_sources`), the state
+being the newest estimate on ``~/state`` or, when none new has come or it is
+older than ``state_timeout``, its prediction (:class:`~.state_estimate.StatePredictor`).
+With ``joints`` each command is also a one-point JointTrajectory ("now").
 """
 
 from dataclasses import dataclass
@@ -32,11 +39,14 @@ from rclpy.exceptions import ParameterException
 from rclpy.parameter import Parameter
 
 from . import conversions
+from .command_sources import FeedbackCommands, PlanCommands
 from .goals import stop_outcome, STOP_OUTCOMES, terminate
 from .parameters import descriptor
 from .queries import INTERNAL_ERRORS
 from .spinning import GONE
+from .state_estimate import StatePredictor
 from ..engine import ModelError
+from ..engine.model import request_sample_time
 from ..params.table import EXECUTION_PARAMETERS, FINAL_COMMANDS, TRAJECTORY_FIELDS
 
 __all__ = ['ExecuteCallbacks', 'ExecutionSettings', 'SIM_TIME_POLL', 'clip_commands',
@@ -55,6 +65,7 @@ class ExecutionSettings:
 
     final_command: str
     late_tolerance: float
+    state_timeout: float
     skipped_warn_fraction: float
     max_command: Optional[np.ndarray]
     joints: Tuple[str, ...]
@@ -63,6 +74,10 @@ class ExecutionSettings:
     def tolerance(self, sample_time):
         """Return the lateness [s] beyond which a command is skipped (0: half a step)."""
         return self.late_tolerance if self.late_tolerance > 0.0 else 0.5 * sample_time
+
+    def estimate_timeout(self, sample_time):
+        """Return the age [s] beyond which a state estimate is stale (0: two steps)."""
+        return self.state_timeout if self.state_timeout > 0.0 else 2.0 * sample_time
 
 
 def _choice(values, name, choices):
@@ -134,6 +149,7 @@ def execution_settings(values, input_dim):
     return ExecutionSettings(
         final_command=_choice(values, 'final_command', FINAL_COMMANDS),
         late_tolerance=_fraction(values, 'late_tolerance', 3600.0),
+        state_timeout=_fraction(values, 'state_timeout', 3600.0),
         skipped_warn_fraction=_fraction(values, 'skipped_warn_fraction', 1.0),
         max_command=limits, joints=joints,
         trajectory_field=_choice(values, 'trajectory_field', TRAJECTORY_FIELDS))
@@ -303,11 +319,14 @@ class ExecuteCallbacks:
         return result
 
     def _prepare(self, goal_handle):
-        """Return ``(settings, plan, commands, clipped rows, expected shift)`` of a goal."""
-        solver = self._solver
+        """Return ``(settings, commands)`` of a goal: a :class:`PlanCommands` or a feedback one."""
+        solver = self.limited(self._solver)
         model = solver.model
         settings = self.execution_settings(model.input_dim)
-        plan = self.plan(solver, conversions.plan_kwargs(goal_handle.request, model.state_dim))
+        goal = goal_handle.request
+        if (goal.mode or conversions.DEFAULT_MODE) in conversions.FEEDBACK_MODES:
+            return settings, self._feedback_commands(solver, settings, goal)
+        plan = self.plan(solver, conversions.plan_kwargs(goal, model.state_dim))
         commands, clipped = clip_commands(plan.u, settings.max_command)
         expected = plan.shift
         if clipped:
@@ -316,56 +335,87 @@ class ExecuteCallbacks:
             self.get_logger().warning(
                 f'execute_plan: max_command clips {clipped} of {plan.steps} steps; expected '
                 f'shift {expected:.6g} instead of {plan.shift:.6g}')
-        return settings, plan, commands, clipped, expected
+        return settings, PlanCommands(plan, commands, clipped, expected)
+
+    def _feedback_commands(self, solver, settings, goal):
+        """Return the commands of a feedback goal: its policy (cached) and state predictor."""
+        kwargs = conversions.feedback_kwargs(goal, solver.model.state_dim)
+        closed_loop = solver.feedback(**kwargs)
+        policy = closed_loop.policy
+        if policy is None:
+            raise ModelError('mode', 'no feedback policy: '
+                                     f'{closed_loop.result.reason or "p1 equals p0"}')
+        dt = request_sample_time(solver.model, kwargs['sample_time'])
+        chain = solver.cache.sampled(closed_loop.result.horizon, dt).chain
+        timeout = int(round(settings.estimate_timeout(policy.sample_time) * 1e9))
+        return FeedbackCommands(policy, StatePredictor(chain.A_d, chain.B_d, timeout),
+                                lambda: self.latest_state, settings.max_command)
 
     def _stream(self, goal_handle, run):
         result = ExecutePlan.Result()
         if run.stop_reason is not None:
             return self._finish(goal_handle, run, result, 0)
         try:
-            settings, plan, commands, clipped, expected = self._prepare(goal_handle)
+            settings, source = self._prepare(goal_handle)
         except (ModelError,) + INTERNAL_ERRORS as error:
             return self._abort(goal_handle, result, 'execute_plan', error)
-        result.steps_clipped = clipped
-        result.planned_shift = float(plan.shift)
-        result.expected_shift = float(expected)
-        dt = plan.sample_time
+        dt = source.sample_time
         tolerance = Duration(nanoseconds=int(round(settings.tolerance(dt) * 1e9)))
         clock = self.get_clock()
         last = None
         skipped = 0
+        refused = None
         try:
-            if self.publish_on_execute:
-                self._trajectory_pub.publish(self.trajectory_msg(plan))
             start = clock.now()
-            if settings.joints:
-                self._joint_trajectory_pub.publish(conversions.joint_trajectory_msg(
-                    commands, settings.joints, settings.trajectory_field, dt,
-                    stamp=start.to_msg(), final_row=self._final_row(settings, commands[-1])))
-            for k in range(plan.steps + 1):
+            if isinstance(source, PlanCommands):
+                self._publish_plan(settings, source, start)
+            for k in range(source.steps + 1):
                 deadline = start + Duration(nanoseconds=int(round(k * dt * 1e9)))
                 if not self._wait_until(deadline, run):
                     break
-                if k == plan.steps:
+                if k == source.steps:
                     break  # the last row has been held until T
-                if clock.now() - deadline > tolerance:
-                    skipped += 1  # its time has passed: never sent late
+                now = clock.now()
+                late = now - deadline > tolerance  # its time has passed: never sent late
+                row, fields = source.step(k, now.nanoseconds, send=not late)
+                if late:
+                    skipped += 1
                     continue
-                command = conversions.command_msg(commands[k])
+                command = conversions.command_msg(row)
                 self._command_pub.publish(command)
-                last = commands[k]
+                if settings.joints and source.point_per_step:
+                    self._joint_trajectory_pub.publish(conversions.joint_trajectory_msg(
+                        row.reshape(1, -1), settings.joints, settings.trajectory_field, 0.0))
+                last = row
                 result.steps_published += 1
                 goal_handle.publish_feedback(ExecutePlan.Feedback(
                     step=k, time_from_start=k * dt, command=command.data,
-                    steps_skipped=skipped))
+                    steps_skipped=skipped, **fields))
+        except ModelError as error:  # a feedback goal without a state to start from
+            refused = error
         except GONE as error:  # the context went down mid-step
             run.stop('shutdown' if not self.context.ok()
                      else f'internal error: {type(error).__name__}: {error}')
+        source.fill(result)
         result.steps_skipped = skipped
-        self._stream_stats.record(plan.steps, skipped, clipped)
-        result.final_command = self._send_final(settings, last, plan.input_dim,
-                                                early=run.stop_reason is not None)
-        return self._finish(goal_handle, run, result, plan.steps)
+        self._stream_stats.record(source.steps, skipped, result.steps_clipped)
+        self._stats.count_estimates(result.estimates_predicted, result.estimates_stale)
+        if refused is not None:  # nothing was sent: nothing to stop
+            return self._abort(goal_handle, result, 'execute_plan', refused)
+        result.final_command = self._send_final(
+            settings, last, source.input_dim,
+            early=run.stop_reason is not None or source.point_per_step)
+        return self._finish(goal_handle, run, result, source.steps)
+
+    def _publish_plan(self, settings, source, start):
+        """Publish an open-loop plan on ~/control_trajectory and ~/joint_trajectory (if set)."""
+        if self.publish_on_execute:
+            self._trajectory_pub.publish(self.trajectory_msg(source.plan))
+        if settings.joints:
+            self._joint_trajectory_pub.publish(conversions.joint_trajectory_msg(
+                source.commands, settings.joints, settings.trajectory_field,
+                source.sample_time, stamp=start.to_msg(),
+                final_row=self._final_row(settings, source.commands[-1])))
 
     @staticmethod
     def _final_row(settings, last):
@@ -426,6 +476,9 @@ class ExecuteCallbacks:
     def _finish(self, goal_handle, run, result, steps):
         published = result.steps_published
         skipped = f', {result.steps_skipped} skipped (late)' if result.steps_skipped else ''
+        if result.estimates_predicted:
+            skipped += f', {result.estimates_predicted} states predicted'
+            skipped += f' ({result.estimates_stale} stale)' if result.estimates_stale else ''
         reason = run.stop_reason
         if reason is None:
             result.success = True

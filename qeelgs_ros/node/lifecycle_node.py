@@ -133,6 +133,7 @@ class QeelgsLifecycleNode(ParameterCallbacks, QueryCallbacks, GoalCheckCallbacks
     def on_cleanup(self, state):
         """Release the model, its solver and the state estimate."""
         self.release_solver()
+        self.forget_latest_state()
         self.get_logger().info('unconfigured')
         return super().on_cleanup(state)
 
@@ -142,6 +143,7 @@ class QeelgsLifecycleNode(ParameterCallbacks, QueryCallbacks, GoalCheckCallbacks
         self._finalized = True
         self.stop_plans(GOAL_STOP_TIMEOUT, 'shutdown')
         self.release_solver()
+        self.forget_latest_state()
         self.get_logger().info('finalized')
         return super().on_shutdown(state)
 

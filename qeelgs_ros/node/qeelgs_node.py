@@ -11,6 +11,7 @@ ever mixes two models.
 Interfaces (``~`` is the node's name, ``/qeelgs`` by default)::
 
     services   ~/compute_min_energy  ~/compute_snr  ~/compute_probability  ~/plan_trajectory
+               ~/compute_tradeoff
     actions    ~/execute_plan  ~/validate
     publishes  ~/control_trajectory (reliable, transient local, depth 1)
                ~/control_command (std_msgs/Float64MultiArray, one per ZOH step)
@@ -30,7 +31,7 @@ MultiThreadedExecutor (see :func:`qeelgs_ros.node.main.run` and ``docs/node.md``
 from diagnostic_msgs.msg import DiagnosticArray
 from qeelgs_interfaces.action import ExecutePlan, Validate
 from qeelgs_interfaces.msg import ControlTrajectory, StateEstimate
-from qeelgs_interfaces.srv import PlanTrajectory
+from qeelgs_interfaces.srv import ComputeTradeoff, PlanTrajectory
 from rclpy.action import ActionServer
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.node import Node
@@ -131,10 +132,13 @@ class QeelgsNode(ParameterCallbacks, QueryCallbacks, GoalCheckCallbacks, Execute
             self.create_service(srv_type, f'~/{name}', getattr(self, f'{name}_callback'),
                                 qos_profile=SERVICE_QOS, callback_group=self.query_group)
             for name, (srv_type, _, _) in SCALAR_QUERIES.items()]
-        # Plans can be large (up to max_plan_steps rows): on the node's executor, so a big
-        # plan never delays the scalar queries.
+        # Plans can be large (up to max_plan_steps rows) and a trade-off takes seconds the
+        # first time: on the node's executor, so neither delays the scalar queries.
         self._plan_service = self.create_service(
             PlanTrajectory, '~/plan_trajectory', self.plan_trajectory_callback,
+            qos_profile=SERVICE_QOS, callback_group=ReentrantCallbackGroup())
+        self._tradeoff_service = self.create_service(
+            ComputeTradeoff, '~/compute_tradeoff', self.compute_tradeoff_callback,
             qos_profile=SERVICE_QOS, callback_group=ReentrantCallbackGroup())
 
         self._plan_slot = GoalSlot()
@@ -150,6 +154,7 @@ class QeelgsNode(ParameterCallbacks, QueryCallbacks, GoalCheckCallbacks, Execute
             handle_accepted_callback=self._validate_slot.accept,
             cancel_callback=self._validate_slot.cancel, callback_group=self._validate_group)
 
+        self.forget_latest_state()
         self._state_subs = [self.create_subscription(
             StateEstimate, '~/state', self.state_info_callback, qos,
             callback_group=self._background_group)

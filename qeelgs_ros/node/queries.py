@@ -1,11 +1,18 @@
-"""The four query services: request -> engine call -> response, refusals as ``success: false``."""
+"""
+The query services: request -> engine call -> response, refusals as ``success: false``.
+
+``~/compute_min_energy`` with ``feedback: true`` adds the closed-loop figures
+of :meth:`Solver.feedback`; ``~/compute_tradeoff`` is :meth:`Solver.tradeoff`.
+Plans are computed by a solver that carries the node's ``max_plan_steps``, so
+a refused plan has the solver's own message.
+"""
 
 import numpy as np
-from qeelgs_interfaces.srv import ComputeMinEnergy, ComputeProbability, ComputeSnr, PlanTrajectory
+from qeelgs_interfaces.srv import (ComputeMinEnergy, ComputeProbability, ComputeSnr,
+                                   ComputeTradeoff, PlanTrajectory)
 
 from . import conversions
 from ..engine import ModelError
-from ..params.model_parameters import check_plan_steps
 
 __all__ = ['INTERNAL_ERRORS', 'QueryCallbacks', 'SCALAR_QUERIES']
 
@@ -58,8 +65,17 @@ class QueryCallbacks:
         return self._answer(service, srv_type.Response, compute)
 
     def compute_min_energy_callback(self, request, response):
-        """``~/compute_min_energy``: E_min and R_T^2 from p0 to p1."""
-        return self._scalar_query('compute_min_energy', request, response)
+        """``~/compute_min_energy``: E_min and R_T^2 (``feedback``: the closed loop's too)."""
+        if not request.feedback:
+            return self._scalar_query('compute_min_energy', request, response)
+
+        def compute(solver):
+            kwargs = conversions.energy_kwargs(request, solver.model.state_dim)
+            energy = solver.min_energy(**kwargs)
+            closed_loop = solver.feedback(**kwargs)
+            conversions.success(response, energy)
+            return conversions.fill_feedback(response, closed_loop.result)
+        return self._answer('compute_min_energy', ComputeMinEnergy.Response, compute)
 
     def compute_snr_callback(self, request, response):
         """``~/compute_snr``: R_T^2, w^T W_c w, w^T V w and reachability."""
@@ -68,6 +84,14 @@ class QueryCallbacks:
     def compute_probability_callback(self, request, response):
         """``~/compute_probability``: the probabilities an energy budget reaches."""
         return self._scalar_query('compute_probability', request, response)
+
+    def compute_tradeoff_callback(self, request, response):
+        """``~/compute_tradeoff``: open-loop and feedback energies of many targets (or budgets)."""
+        def compute(solver):
+            result = solver.tradeoff(**conversions.tradeoff_kwargs(request,
+                                                                   solver.model.state_dim))
+            return conversions.success(response, result)
+        return self._answer('compute_tradeoff', ComputeTradeoff.Response, compute)
 
     def plan_trajectory_callback(self, request, response):
         """``~/plan_trajectory``: the optimal ZOH sequence (published when asked)."""
@@ -81,11 +105,15 @@ class QueryCallbacks:
             return response
         return self._answer('plan_trajectory', PlanTrajectory.Response, compute)
 
+    def limited(self, solver):
+        """Return ``solver`` with the node's ``max_plan_steps`` (itself when it has it already)."""
+        if solver.max_plan_steps == self.max_plan_steps:
+            return solver
+        return solver.with_max_plan_steps(self.max_plan_steps)
+
     def plan(self, solver, kwargs):
-        """Check the plan's size against ``max_plan_steps``, then plan with the engine."""
-        check_plan_steps(solver.model, kwargs['horizon'], kwargs['sample_time'],
-                         self.max_plan_steps)
-        return solver.plan(**kwargs)
+        """Plan with the engine, within the node's ``max_plan_steps`` (the solver refuses more)."""
+        return self.limited(solver).plan(**kwargs)
 
     def trajectory_msg(self, plan):
         """Return ``plan`` as a ControlTrajectory stamped now, in ``frame_id``."""

@@ -140,6 +140,10 @@ EXECUTION_PARAMETERS = (
     ParameterSpec('late_tolerance', 'double', 0.0,
                   'A command later than this is skipped, never sent late [s]; 0: half a step.',
                   minimum=0.0, maximum=3600.0, node_only=True),
+    ParameterSpec('state_timeout', 'double', 0.0,
+                  'Feedback modes of ExecutePlan: a state estimate older than this is stale and '
+                  'the state is predicted instead [s]; 0: two steps.',
+                  minimum=0.0, maximum=3600.0, node_only=True),
     ParameterSpec('skipped_warn_fraction', 'double', 0.01,
                   '/diagnostics warns when the last execution skipped more than this fraction '
                   'of its steps.', minimum=0.0, maximum=1.0, node_only=True),

@@ -9,6 +9,7 @@ from qeelgs_interfaces.action import ExecutePlan
 from qeelgs_interfaces.msg import ControlTrajectory
 from qeelgs_interfaces.srv import ComputeMinEnergy, ComputeProbability, ComputeSnr, PlanTrajectory
 
+from qeelgs_ros.cli.records import tidy_record
 from qeelgs_ros.engine import ModelError, Solver
 from qeelgs_ros.node import conversions
 from qeelgs_ros.params import load_model
@@ -120,10 +121,7 @@ def test_record_from_response_matches_the_offline_record(solver, kind):
         result = solver.plan(p1=0.9)
         response = PlanTrajectory.Response(success=True,
                                            trajectory=conversions.trajectory_msg(result))
-    offline = {key: value for key, value in result.to_dict().items()
-               if not (key in conversions.SAMPLED_KEYS and value is None)}
-    if not offline.get('reason'):
-        offline.pop('reason', None)
+    offline = tidy_record(result.to_dict())  # the offline command's record
     record = conversions.record_from_response(kind, response, energy=1.5)
     assert list(record) == [key for key in offline if key in record]
     for key, value in record.items():

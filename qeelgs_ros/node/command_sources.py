@@ -1,0 +1,136 @@
+"""
+What ``~/execute_plan`` sends at each step: the rows of a plan, or the feedback policy's commands.
+
+:class:`PlanCommands` (modes ``zoh``, ``discrete``) hands out the rows of
+the plan, computed before the stream starts; :class:`FeedbackCommands`
+(modes ``feedback``, ``feedback_discrete``) computes each step's command
+from the state of that step (:class:`~.state_estimate.StatePredictor`) with
+the solver's cached policy, ``U_k = policy.command(k, x_k)``, and reports the
+predicted terminal statistic and the success probability under the policy.
+Both clip to ``max_command`` and count what they changed.
+"""
+
+import math
+
+import numpy as np
+
+__all__ = ['FeedbackCommands', 'OPEN_LOOP_FEEDBACK', 'PlanCommands']
+
+#: Feedback fields that only the feedback modes fill (NaN in the open-loop modes).
+OPEN_LOOP_FEEDBACK = {'y': math.nan, 'success_probability': math.nan,
+                      'failure_probability': math.nan}
+
+
+class PlanCommands:
+    """
+    The open-loop stream: row k of the plan (clipped) at step k.
+
+    Parameters
+    ----------
+    plan : PlanResult
+    commands : ndarray, shape (steps, m)
+        The rows after the ``max_command`` limits.
+    clipped : int
+        Rows the limits changed.
+    expected_shift : float
+        Terminal mean shift of the clipped rows (exact ZOH map).
+
+    """
+
+    #: The whole plan is published at the start, not one point per step.
+    point_per_step = False
+
+    def __init__(self, plan, commands, clipped, expected_shift):
+        self.plan = plan
+        self.commands = commands
+        self.clipped = clipped
+        self.expected_shift = expected_shift
+        self.steps = plan.steps
+        self.sample_time = plan.sample_time
+        self.input_dim = plan.input_dim
+
+    def step(self, k, now, send=True):
+        """Return ``(row, feedback fields)`` of step k (None when not sent)."""
+        return (self.commands[k], OPEN_LOOP_FEEDBACK) if send else (None, None)
+
+    def fill(self, result):
+        """Set the result's clipping and shift figures."""
+        result.steps_clipped = self.clipped
+        result.planned_shift = float(self.plan.shift)
+        result.expected_shift = float(self.expected_shift)
+
+
+class FeedbackCommands:
+    """
+    The closed-loop stream: ``policy.command(k, x_k)`` (clipped) for the state of step k.
+
+    Parameters
+    ----------
+    policy : FeedbackPolicy
+        The solver's cached policy of the goal.
+    predictor : StatePredictor
+        The state of each step from the estimates on ``~/state``.
+    latest : callable
+        Returns the newest estimate (:class:`~.state_estimate.LatestEstimate`) or None.
+    limits : ndarray, shape (m,), or None
+        ``max_command``.
+
+    Attributes
+    ----------
+    clipped, predicted, stale : int
+        Published steps whose command the limits changed, whose state was
+        predicted, and (of those) whose newest estimate was too old.
+
+    """
+
+    #: Each command is also published as a one-point JointTrajectory ("now").
+    point_per_step = True
+
+    def __init__(self, policy, predictor, latest, limits):
+        self.policy = policy
+        self.predictor = predictor
+        self.latest = latest
+        self.limits = limits
+        self.steps = policy.steps
+        self.sample_time = policy.sample_time
+        self.input_dim = policy.directions.shape[1]
+        self.clipped = self.predicted = self.stale = 0
+
+    def step(self, k, now, send=True):
+        """
+        Return ``(command, feedback fields)`` of step k at time ``now`` [ns].
+
+        The state of the step is taken (or predicted) even when the step is
+        not sent (``send=False``: too late; ``(None, None)`` is returned), so
+        that the prediction runs on.
+
+        Raises
+        ------
+        ModelError
+            ``state: ...`` when no state estimate has come to start from.
+
+        """
+        state, kind = self.predictor.advance(self.latest(), now)
+        if not send:
+            return None, None
+        policy = self.policy
+        command = policy.command(k, state)
+        if self.limits is not None:
+            limited = np.clip(command, -self.limits, self.limits)
+            self.clipped += bool((limited != command).any())
+            command = limited
+        self.predictor.hold(command)
+        self.predicted += kind != 'measured'
+        self.stale += kind == 'stale'
+        success, failure = policy.success_probability(k, state)
+        return command, {'y': float(policy.statistic_at(k, state)),
+                         'success_probability': float(success),
+                         'failure_probability': float(failure), 'estimate': kind,
+                         'state': np.asarray(state, dtype=float).tolist()}
+
+    def fill(self, result):
+        """Set the result's clipping and estimate counts (no planned shift: NaN)."""
+        result.steps_clipped = self.clipped
+        result.planned_shift = result.expected_shift = math.nan
+        result.estimates_predicted = self.predicted
+        result.estimates_stale = self.stale
