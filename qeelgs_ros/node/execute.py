@@ -401,6 +401,7 @@ class ExecuteCallbacks:
         self._stream_stats.record(source.steps, skipped, result.steps_clipped)
         self._stats.count_estimates(result.estimates_predicted, result.estimates_stale)
         if refused is not None:  # nothing was sent: nothing to stop
+            self.get_logger().warning(f'execute_plan: aborted: {refused}')
             return self._abort(goal_handle, result, 'execute_plan', refused)
         result.final_command = self._send_final(
             settings, last, source.input_dim,
