@@ -17,21 +17,26 @@ import re
 from action_msgs.msg import GoalStatus
 import pytest
 from qeelgs_interfaces.action import ExecutePlan, Validate
-from qeelgs_interfaces.srv import ComputeMinEnergy, ComputeProbability, ComputeSnr, PlanTrajectory
+from qeelgs_interfaces.srv import (ComputeMinEnergy, ComputeProbability, ComputeSnr,
+                                   ComputeTradeoff, PlanTrajectory)
 from qeelgs_ros.engine import Solver
 from qeelgs_ros.params import load_model
 from support.paths import ROOT
-from support.ros_harness import Collector, DRONE, TIMEOUT, wait_future
+from support.ros_harness import Collector, DRONE, STARTUP_TIMEOUT, TIMEOUT, wait_future
 
 pytestmark = pytest.mark.ros
 
 INTERFACES = os.path.join(ROOT, 'qeelgs_interfaces')
 TYPES = {'ComputeMinEnergy': ComputeMinEnergy, 'ComputeSnr': ComputeSnr,
          'ComputeProbability': ComputeProbability, 'PlanTrajectory': PlanTrajectory,
-         'ExecutePlan': ExecutePlan, 'Validate': Validate}
+         'ComputeTradeoff': ComputeTradeoff, 'ExecutePlan': ExecutePlan, 'Validate': Validate}
+SERVICES = {'ComputeMinEnergy': 'compute_min_energy', 'ComputeSnr': 'compute_snr',
+            'ComputeProbability': 'compute_probability', 'PlanTrajectory': 'plan_trajectory',
+            'ComputeTradeoff': 'compute_tradeoff'}
 #: A valid request of each interface, the claims vary one field of it.
 BASE = {'ComputeMinEnergy': {'p1': 0.9, 'p0': 0.7}, 'ComputeSnr': {},
         'ComputeProbability': {'energy': 1.0}, 'PlanTrajectory': {'p1': 0.9},
+        'ComputeTradeoff': {'p1': [0.6, 0.9]},
         'ExecutePlan': {'p1': 0.9, 'horizon': 0.3},
         'Validate': {'p1': 0.9, 'paths': 2000, 'seed': 1}}
 _CLAIM = re.compile(r'(?:^|;)\s*(0|empty) = ([^;]+?)\s*$')
@@ -89,10 +94,9 @@ class Asker:
         kind = TYPES[interface]
         if interface in ('ExecutePlan', 'Validate'):
             return self._goal(interface, kind, kwargs)
-        name = {'ComputeMinEnergy': 'compute_min_energy', 'ComputeSnr': 'compute_snr',
-                'ComputeProbability': 'compute_probability',
-                'PlanTrajectory': 'plan_trajectory'}[interface]
-        response = self.client.call(kind, name, kind.Request(**kwargs))
+        # A first trade-off of a baseline takes seconds (longer on a loaded machine).
+        response = self.client.call(kind, SERVICES[interface], kind.Request(**kwargs),
+                                    timeout=STARTUP_TIMEOUT)
         if not response.success:
             return 'refused', response.message
         return 'answer', plain(response.trajectory if interface == 'PlanTrajectory' else response)
@@ -137,6 +141,17 @@ def check_not_given(ask, client, interface, field):
     assert left[0] == right[0] == 'answer' and close(left[1], right[1])
 
 
+def check_one_array(ask, client, interface, field):
+    """An empty array is not given: with another one it is answered, given as well it is not."""
+    for arrays in ({}, {'p1': [0.9], 'q1': [0.1]}, {'q1': [0.1], 'energy': [1.0]}):
+        refused = ask(interface, **arrays)
+        assert refused[0] == 'refused' and 'give exactly one of the arrays' in refused[1]
+    other = {'q1': [0.1]} if field == 'p1' else {'p1': [0.9]}
+    given = {'p1': [0.9], 'q1': [0.1], 'energy': [1.0]}[field]
+    assert ask(interface, **dict(other, **{field: []}))[0] == 'answer'
+    assert ask(interface, **dict(other, **{field: given}))[0] == 'refused'
+
+
 def check_from_p1(ask, client, interface, field):
     same_as(ask, interface, 'q1', 0.0, 1.0 - 0.9, p1=0.9)
 
@@ -179,6 +194,9 @@ def check_parameter(name, value):
 
 CHECKS = {
     'not given (q1 is then required)': check_not_given,
+    'not given (q1 or energy is then required)': check_one_array,
+    'not given (p1 or energy is then required)': check_one_array,
+    'not given (p1 or q1 is then required)': check_one_array,
     'from p1': check_from_p1,
     'computed from the model (x0, P0, threshold)': check_from_model,
     'from p0, or computed from the model when p0 = 0': check_from_p0_or_model,
@@ -207,6 +225,22 @@ def test_default_claim_holds_on_the_node(ask, client, interface, field, word, me
     if meaning not in CHECKS:
         pytest.fail(f'{interface}.{field}: no check for the claim {word} = {meaning!r}')
     CHECKS[meaning](ask, client, interface, field)
+
+
+def test_every_field_has_a_comment():
+    files = [os.path.join(INTERFACES, folder, name) for folder in ('msg', 'srv', 'action')
+             for name in sorted(os.listdir(os.path.join(INTERFACES, folder)))]
+    assert len(files) == 9
+    for path in files:
+        with open(path, encoding='utf-8') as stream:
+            lines = stream.read().splitlines()
+        assert lines[0].startswith('# '), path  # what the interface is for
+        declarations = [line for line in lines
+                        if line.strip() and not line.startswith('#') and line != '---']
+        assert declarations, path
+        for line in declarations:
+            declaration, _, comment = line.partition('#')
+            assert len(declaration.split()) == 2 and len(comment.strip()) >= 5, (path, line)
 
 
 def test_trajectory_header_frame_is_the_frame_id_parameter(client):
