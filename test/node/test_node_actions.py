@@ -74,6 +74,10 @@ def test_execute_plan_streams_the_engine_plan(client, commands):
     assert steps == list(range(10))
     assert [f.time_from_start for f in feedback.messages] == [k * 0.1 for k in range(10)]
     assert np.array_equal(np.array([list(f.command) for f in feedback.messages]), plan.u)
+    # The closed-loop fields of the feedback are empty in the open-loop modes.
+    assert all(np.isnan(f.y) and np.isnan(f.success_probability) and f.estimate == ''
+               and len(f.state) == 0 for f in feedback.messages)
+    assert result.estimates_predicted == result.estimates_stale == 0
     assert trajectories.wait_for(lambda ms: any(m.p0 == plan.p0 for m in ms))
     latched = [m for m in trajectories.snapshot() if m.p0 == plan.p0][-1]
     assert np.array_equal(np.asarray(latched.u), plan.u.ravel())
@@ -153,6 +157,21 @@ def test_bad_goal_is_rejected_with_the_reason(node, client, goal, words):
     # The engine refuses the same request in PlanTrajectory with the same words.
     response = client.call(PlanTrajectory, 'plan_trajectory', PlanTrajectory.Request(**goal))
     assert not response.success and words in response.message
+
+
+@pytest.mark.parametrize('goal, words', [
+    ({'p1': 0.9, 'mode': 'feedback', 'sample_time': 0.3}, 'sample_time: horizon 1.0 is not'),
+    ({'p1': 1.5, 'mode': 'feedback_discrete'}, 'p1: must lie strictly between 0 and 1, got 1.5'),
+    ({'p1': 0.9, 'mode': 'feedback', 'sample_time': 1e-7},
+     'sample_time: the plan would have 10000000 steps, more than max_plan_steps = 1000000'),
+    ({'p1': 0.5, 'mode': 'feedback'}, 'p1: p1 equals p0: there is nothing to control'),
+    ({'p1': 0.9, 'mode': 'closed'}, "mode: must be one of zoh, discrete, feedback, "
+                                    "feedback_discrete, got 'closed'"),
+], ids=['sample-time', 'p1', 'too-many-steps', 'p1-is-p0', 'mode'])
+def test_bad_feedback_goal_is_rejected_with_the_reason(node, client, goal, words):
+    handle = send_goal_response(client, ExecutePlan, 'execute_plan', ExecutePlan.Goal(**goal))
+    assert not handle.accepted
+    assert f'execute_plan: goal rejected: {words}' in node.stderr()
 
 
 def test_execute_publish_trajectory_can_be_switched_off(client):

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from qeelgs_interfaces.srv import ComputeMinEnergy, ComputeProbability, ComputeSnr, PlanTrajectory
 
-from qeelgs_ros.engine import Solver
+from qeelgs_ros.engine import ModelError, Solver
 from qeelgs_ros.params import load_model
 from support.ros_harness import DRONE
 
@@ -162,6 +162,22 @@ def test_node_still_answers_correctly_after_bad_requests(node, client, solver):
     stderr = node.stderr()
     assert 'Traceback' not in stderr
     assert 'refused' in stderr
+
+
+def test_plan_steps_limit_is_the_solvers_refusal(client, solver):
+    assert client.set_parameters_atomically({'max_plan_steps': 5}).successful
+    try:
+        response = client.call(PlanTrajectory, 'plan_trajectory', PlanTrajectory.Request(p1=0.9))
+        with pytest.raises(ModelError) as error:
+            solver.with_max_plan_steps(5).plan(p1=0.9)
+        assert not response.success and response.message == str(error.value)
+        assert response.message.startswith('sample_time: the plan would have 10 steps')
+        # A longer horizon at the configured sample time: the field is the horizon.
+        response = client.call(PlanTrajectory, 'plan_trajectory',
+                               PlanTrajectory.Request(p1=0.9, horizon=0.3))
+        assert response.success and response.trajectory.steps == 3
+    finally:
+        assert client.set_parameters_atomically({'max_plan_steps': 1_000_000}).successful
 
 
 def test_concurrent_queries_all_answer_correctly(client, solver):
