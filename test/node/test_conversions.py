@@ -145,3 +145,122 @@ def test_node_validate_defaults_are_the_engine_ones():
     assert spec_of('validate_paths').default == validation.DEFAULT_PATHS
     assert descriptor.integer_range[0].from_value == 1
     assert descriptor.integer_range[0].to_value == validation.MAX_PATHS
+
+
+def test_feedback_modes_ask_for_the_policy_of_their_metric():
+    for mode, metric in (('feedback', 'zoh'), ('feedback_discrete', 'discrete')):
+        kwargs = conversions.feedback_kwargs(ExecutePlan.Goal(p1=0.8, mode=mode), 2)
+        assert kwargs['mode'] == metric and kwargs['p1'] == 0.8 and kwargs['p0'] is None
+
+
+def test_tradeoff_arrays_empty_mean_not_given_and_are_bounded():
+    from qeelgs_interfaces.srv import ComputeTradeoff
+    kwargs = conversions.tradeoff_kwargs(ComputeTradeoff.Request(p1=[0.6, 0.7]), 2)
+    assert kwargs['q1'] is None and kwargs['energy'] is None and kwargs['p0'] is None
+    assert np.array_equal(kwargs['p1'], [0.6, 0.7])
+    request = ComputeTradeoff.Request()
+    request.energy = array.array('d', bytes(8 * (conversions.MAX_TRADEOFF_POINTS + 1)))
+    with pytest.raises(ModelError) as error:
+        conversions.tradeoff_kwargs(request, 2)
+    assert str(error.value) == 'energy: at most 100000 numbers, got 100001'
+
+
+def test_energy_without_feedback_has_nan_closed_loop_figures(solver):
+    response = conversions.success(ComputeMinEnergy.Response(), solver.min_energy(p1=0.9))
+    assert all(math.isnan(getattr(response, name)) for name in conversions.FEEDBACK_FIELDS)
+    record = conversions.record_from_response('energy', response)
+    assert not set(conversions.FEEDBACK_FIELDS) & set(record)
+
+
+def test_energy_record_with_feedback_has_the_closed_loop_figures(solver):
+    result = solver.feedback(p1=0.9, p0=0.7).result
+    response = conversions.success(ComputeMinEnergy.Response(),
+                                   solver.min_energy(p1=0.9, p0=0.7))
+    conversions.fill_feedback(response, result)
+    record = conversions.record_from_response('energy', response)
+    assert list(record)[-len(conversions.FEEDBACK_FIELDS):] == list(conversions.FEEDBACK_FIELDS)
+    for name in conversions.FEEDBACK_FIELDS:
+        value = getattr(result, name)
+        assert record[name] == (None if math.isinf(value) else value), name
+    # Without a sample time the sampled figures are left out, as the sampled E_min.
+    continuous = Solver(DRONE.replace(sample_time=None))
+    response = conversions.success(ComputeMinEnergy.Response(), continuous.min_energy(p1=0.9))
+    conversions.fill_feedback(response, continuous.feedback(p1=0.9).result)
+    record = conversions.record_from_response('energy', response)
+    assert 'e_min_feedback' in record and 'e_min_feedback_zoh' not in record
+    assert not set(conversions.FEEDBACK_SAMPLED_FIELDS) & set(record)
+
+
+def test_tradeoff_record_is_the_engine_record(solver):
+    from qeelgs_interfaces.srv import ComputeTradeoff
+    for kwargs in ({'energy': [0.0, 0.5]}, {'q1': [0.3, 1e-4]}):
+        result = solver.tradeoff(p0=0.5, **kwargs)
+        response = conversions.success(ComputeTradeoff.Response(), result)
+        assert conversions.record_from_response('tradeoff', response) == result.to_dict()
+
+
+def test_state_timeout_defaults_to_two_steps():
+    from qeelgs_ros.node.execute import execution_settings
+    from qeelgs_ros.params.table import EXECUTION_PARAMETERS
+    values = {spec.name: spec.default for spec in EXECUTION_PARAMETERS}
+    assert values['state_timeout'] == 0.0
+    assert execution_settings(values, 1).estimate_timeout(0.25) == 0.5
+    values['state_timeout'] = 0.1
+    assert execution_settings(values, 1).estimate_timeout(0.25) == 0.1
+    values['state_timeout'] = -1.0
+    with pytest.raises(ModelError) as error:
+        execution_settings(values, 1)
+    assert str(error.value).startswith('state_timeout: must be a number in [0, 3600]')
+
+
+def test_predictor_measures_new_fresh_estimates_and_predicts_the_rest():
+    from qeelgs_ros.node.state_estimate import LatestEstimate, StatePredictor
+    A_d, B_d = np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.005], [0.1]])
+    predictor = StatePredictor(A_d, B_d, timeout=200)
+    with pytest.raises(ModelError) as error:
+        predictor.advance(None, 0)
+    assert str(error.value).startswith('state: no state estimate on ~/state')
+    old = LatestEstimate(mean=np.array([1.0, 2.0]), received=0, sequence=1)
+    with pytest.raises(ModelError) as error:
+        predictor.advance(old, 201)
+    assert 'more than state_timeout' in str(error.value)
+    x, kind = predictor.advance(old, 200)
+    assert kind == 'measured' and x is old.mean
+    predictor.hold([3.0])
+    x, kind = predictor.advance(old, 300)  # the same estimate again: predicted, and stale
+    assert kind == 'stale' and np.array_equal(x, A_d @ old.mean + B_d @ [3.0])
+    new = LatestEstimate(mean=np.array([0.5, 0.0]), received=350, sequence=2)
+    x, kind = predictor.advance(new, 400)
+    assert kind == 'measured' and x is new.mean
+    x, kind = predictor.advance(new, 500)
+    assert kind == 'predicted' and np.array_equal(x, A_d @ new.mean + B_d @ [3.0])
+    late = LatestEstimate(mean=np.array([9.0, 9.0]), received=0, sequence=3)
+    y, kind = predictor.advance(late, 600)  # new but too old: not used
+    assert kind == 'stale' and np.array_equal(y, A_d @ x + B_d @ [3.0])
+
+
+def test_feedback_commands_are_the_policy_clipped_and_counted(solver):
+    from qeelgs_ros.node.command_sources import FeedbackCommands
+    from qeelgs_ros.node.state_estimate import LatestEstimate, StatePredictor
+    policy = solver.feedback(p1=0.9).policy
+    chain = solver.cache.sampled(1.0, 0.1).chain
+    estimate = LatestEstimate(mean=np.array([0.0, 0.0]), received=0, sequence=1)
+    free = FeedbackCommands(policy, StatePredictor(chain.A_d, chain.B_d, 10 ** 9),
+                            lambda: estimate, None)
+    row, fields = free.step(0, 0)
+    assert np.array_equal(row, policy.command(0, estimate.mean))
+    assert fields['estimate'] == 'measured'
+    assert fields['success_probability'] == float(policy.success_probability(0, [0, 0])[0])
+    limit = 0.5 * abs(row[0])
+    clipped = FeedbackCommands(policy, StatePredictor(chain.A_d, chain.B_d, 10 ** 9),
+                               lambda: estimate, np.array([limit]))
+    row, _ = clipped.step(0, 0)
+    assert row.tolist() == [math.copysign(limit, policy.command(0, estimate.mean)[0])]
+    row, fields = clipped.step(1, 10 ** 8)  # no new estimate: predicted with the clipped command
+    expected = chain.A_d @ estimate.mean + chain.B_d @ [np.clip(policy.command(0, [0, 0])[0],
+                                                                -limit, limit)]
+    assert fields['estimate'] == 'predicted' and fields['state'] == expected.tolist()
+    assert clipped.clipped >= 1 and clipped.predicted == 1 and clipped.stale == 0
+    result = ExecutePlan.Result()
+    clipped.fill(result)
+    assert result.estimates_predicted == 1 and math.isnan(result.planned_shift)
