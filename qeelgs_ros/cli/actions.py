@@ -23,6 +23,8 @@ __all__ = ['register']
 
 #: Default wait for the action server or the status [s].
 DEFAULT_TIMEOUT = 5.0
+#: ExecutePlan modes (``qeelgs_ros.node.goal_checks.EXECUTE_MODES``; not imported: no ROS here).
+EXECUTE_MODES = ('zoh', 'discrete', 'feedback', 'feedback_discrete')
 #: End of the name of the node's status on /diagnostics (``<full node name>: model``).
 STATUS_SUFFIX = ': model'
 
@@ -158,7 +160,11 @@ def execute(args):
 
     def advance(bar, feedback):
         bar.n = feedback.step + 1
-        bar.set_postfix(skipped=feedback.steps_skipped, refresh=False)
+        if feedback.estimate:  # a feedback mode: the success probability under the policy
+            bar.set_postfix(skipped=feedback.steps_skipped, estimate=feedback.estimate,
+                            success=f'{feedback.success_probability:.4f}', refresh=False)
+        else:
+            bar.set_postfix(skipped=feedback.steps_skipped, refresh=False)
         bar.refresh()
 
     def total(session, node):
@@ -233,7 +239,12 @@ def register(kinds, parent):
                              help='event normal a,b,... (default: event.w)')
             sub.add_argument('--horizon', type=options.number,
                              help='horizon T [s] (default: horizon)')
-            options.add_plan(sub)
+            sub.add_argument('--mode', choices=EXECUTE_MODES, default='zoh',
+                             help='zoh or discrete: stream the plan of that energy metric; '
+                                  'feedback or feedback_discrete: run the closed-loop policy '
+                                  'on the ~/state estimates')
+            sub.add_argument('--sample-time', type=options.number,
+                             help='ZOH sample time dt [s] (default: sample_time)')
         if kind == 'validate':
             sub.add_argument('--paths', type=int, help='simulated paths (default: '
                                                        'validate_paths)')

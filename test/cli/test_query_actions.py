@@ -128,3 +128,38 @@ def test_ctrl_c_cancels_the_goal_and_prints_its_result(client):
     assert record['status'] == 'canceled' and record['final_command'] == 'zero'
     assert 0 < record['steps_published'] < 400
     assert b'canceling' in seen and b'Traceback' not in seen
+
+
+def test_execute_modes_are_the_nodes():
+    from qeelgs_ros.cli.actions import EXECUTE_MODES
+    from qeelgs_ros.node.goal_checks import EXECUTE_MODES as NODE_MODES
+    assert EXECUTE_MODES == NODE_MODES
+
+
+def test_execute_feedback_without_a_state_exits_2_with_the_reason(client, capsys):
+    code, out, err = run(capsys, 'query', 'execute', '--p1', '0.9', '--mode', 'feedback',
+                         '--timeout', '20')
+    assert code == 2 and out == ''
+    assert err == ('qeelgs query execute: error: state: no state estimate on ~/state before '
+                   'the first step (a feedback execution starts from one)\n')
+
+
+def test_execute_feedback_runs_the_policy_on_the_published_states(client, capsys):
+    from qeelgs_interfaces.msg import StateEstimate
+    from qeelgs_ros.node.plant_node import PLANT_QOS
+    publisher = client.node.create_publisher(StateEstimate, '/qeelgs/state', PLANT_QOS)
+    # A state every step, as from a plant holding still.
+    timer = client.node.create_timer(0.05, lambda: publisher.publish(
+        StateEstimate(mean=[0.1, 0.0, 0.0, 0.0])))
+    try:
+        code, out, err = run(capsys, 'query', 'execute', '--p1', '0.9', '--mode',
+                             'feedback_discrete', '--json', '--timeout', '20')
+    finally:
+        client.node.destroy_timer(timer)
+        client.node.destroy_publisher(publisher)
+    assert code == 0, err
+    record = json.loads(out)
+    assert record['status'] == 'succeeded' and record['success'] is True, record
+    assert record['steps_published'] + record['steps_skipped'] == 40
+    assert 0 <= record['estimates_stale'] <= record['estimates_predicted'] <= 40
+    assert record['planned_shift'] is None and record['final_command'] == 'zero'

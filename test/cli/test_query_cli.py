@@ -15,7 +15,9 @@ import sys
 import pytest
 
 from qeelgs_ros.cli.main import main
+from qeelgs_ros.engine import Solver
 from qeelgs_ros.node import conversions
+from qeelgs_ros.params import load_model
 from support.ros_harness import PLANAR, ros_env
 
 pytestmark = pytest.mark.ros
@@ -123,3 +125,48 @@ def test_offline_commands_do_not_import_rclpy():
     done = subprocess.run([sys.executable, '-c', code], capture_output=True, text=True, env=env,
                           timeout=60)
     assert done.returncode == 0, done.stderr
+
+
+@pytest.mark.parametrize('options, kwargs', [
+    (('--p1', '0.6,0.9', '--p0', '0.5'), {'p1': [0.6, 0.9], 'p0': 0.5}),
+    (('--q1', '1e-3,1e-6', '--p0', '0.5'), {'q1': [1e-3, 1e-6], 'p0': 0.5}),
+    (('--energy', '0,0.5', '--q0', '0.5'), {'energy': [0.0, 0.5], 'q0': 0.5}),
+], ids=['p1', 'q1', 'energy'])
+def test_query_tradeoff_is_the_engine_tradeoff(client, capsys, options, kwargs):
+    code, out, err = run(capsys, 'query', 'tradeoff', *options, '--json', '--timeout', '300')
+    assert code == 0, err
+    expected = Solver(load_model(PLANAR)).tradeoff(**kwargs).to_dict()
+    assert json.loads(out) == expected and list(json.loads(out)) == list(expected)
+    code, out, err = run(capsys, 'query', 'tradeoff', *options, '--timeout', '300')
+    assert code == 0, err
+    lines = out.splitlines()
+    assert lines[0] == 'Energy-probability trade-off: open loop and feedback'
+    rows = [line.split() for line in lines[-2:]]
+    columns = ('p1', 'q1', 'e_open', 'e_feedback', 'kl') if expected['p1'] else (
+        'energy', 'p1_open', 'q1_open', 'p1_feedback', 'q1_feedback')
+    assert lines[-3].split() == list(columns)
+    for i, row in enumerate(rows):
+        assert [float(x) for x in row] == [float(f'{expected[name][i]:.15g}') for name in columns]
+
+
+def test_query_tradeoff_refused_exits_2(client, capsys):
+    code, out, err = run(capsys, 'query', 'tradeoff', '--p1', '0.9,1.5', '--timeout', '300')
+    assert code == 2 and out == ''
+    assert err == ('qeelgs query tradeoff: error: p1: every probability must lie strictly '
+                   'between 0 and 1\n')
+
+
+def test_query_energy_feedback_adds_the_closed_loop_figures(client, capsys):
+    code, out, err = run(capsys, 'query', 'energy', '--p1', '0.9', '--p0', '0.6', '--feedback',
+                         '--json', '--timeout', '300')
+    assert code == 0, err
+    record = json.loads(out)
+    solver = Solver(load_model(PLANAR))
+    closed = solver.feedback(p1=0.9, p0=0.6).result
+    for name in conversions.FEEDBACK_FIELDS:
+        value = getattr(closed, name)
+        assert record[name] == (None if value == float('inf') else value), name
+    assert record['e_min'] == solver.min_energy(p1=0.9, p0=0.6).e_min
+    code, out, err = run(capsys, 'query', 'energy', '--p1', '0.9', '--p0', '0.6', '--json',
+                         '--timeout', '20')
+    assert code == 0 and 'e_min_feedback' not in json.loads(out), err
