@@ -5,8 +5,13 @@ Demo of the qeelgs node (``make demo``).
 Starts ``qeelgs_node`` on ``config/drone_altitude.yaml`` in a subprocess,
 asks every service the paper's drone question (p0 = 0.7 -> p1 = 0.9), runs an
 ExecutePlan goal while collecting the ZOH commands, runs a small Monte Carlo
-validation, and compares every number with the engine run offline in this
-process.  Then the node is stopped with SIGINT.
+validation, then closes the loop: ``qeelgs_plant`` simulates the drone on the
+node's topics and one ``ExecutePlan(mode='feedback')`` goal (p1 = 0.9 from the
+plant's state) runs the feedback policy on the plant's states; the demo prints
+the energy the plant used and whether the event occurred.  Every number is
+compared with the engine run offline in this process (each feedback command
+with the policy applied to the state the node reports).  Then the node is
+stopped with SIGINT.
 
 DDS discovery stays on the loopback interface
 (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) and the demo runs on a private
@@ -33,6 +38,10 @@ import time
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 PARAMS = os.path.join(ROOT, 'config', 'drone_altitude.yaml')
 TIMEOUT = 30.0
+#: Seed of the simulated plant's noise.
+PLANT_SEED = 1
+#: The node's state_timeout in the demo [s] (five steps: a loaded machine may delay the plant).
+STATE_TIMEOUT = 0.5
 #: Variable that fixes the demo's domain.
 DOMAIN_VARIABLE = 'QEELGS_DEMO_DOMAIN_ID'
 #: How long [s] the demo listens for another qeelgs node before starting its own.
@@ -50,9 +59,29 @@ def start_node(log):
     """Start the node subprocess; its output goes to ``log``."""
     script = shutil.which('qeelgs_node')
     command = [script] if script else [sys.executable, '-m', 'qeelgs_ros.node']
-    command += ['--ros-args', '--params-file', PARAMS]
+    command += ['--ros-args', '--params-file', PARAMS, '-p', f'state_timeout:={STATE_TIMEOUT}']
     return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
                             stdin=subprocess.DEVNULL, env=dict(os.environ), cwd=ROOT)
+
+
+def start_plant(log):
+    """Start ``qeelgs_plant`` on the node's parameter file; its output goes to ``log``."""
+    script = shutil.which('qeelgs_plant')
+    command = [script] if script else [sys.executable, '-m', 'qeelgs_ros.node.plant_main']
+    command += ['--ros-args', '--params-file', PARAMS, '-p', f'plant.seed:={PLANT_SEED}']
+    return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
+                            stdin=subprocess.DEVNULL, env=dict(os.environ), cwd=ROOT)
+
+
+def stop(process, timeout=20):
+    """Stop a subprocess with SIGINT (killed after ``timeout`` s); return its exit code."""
+    if process.poll() is None:
+        process.send_signal(signal.SIGINT)
+    try:
+        return process.wait(timeout)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        return process.wait()
 
 
 def candidate_domains():
@@ -160,7 +189,7 @@ def compare(rows, label, online, offline):
 
 
 def execute_plan(client, goal_type, goal):
-    """Run an ExecutePlan goal; return (status, result, commands, feedback count)."""
+    """Run an ExecutePlan goal; return (status, result, commands, feedback messages)."""
     from rclpy.action import ActionClient
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Float64MultiArray
@@ -181,10 +210,73 @@ def execute_plan(client, goal_type, goal):
         expected = response.result.steps_published + (response.result.final_command != '')
         while len(commands) < expected and time.monotonic() < deadline:
             time.sleep(0.01)
-        return response.status, response.result, commands, len(feedback)
+        return response.status, response.result, commands, feedback
     finally:
         action.destroy()
         client.node.destroy_subscription(subscription)
+
+
+def status_values(msg):
+    """Return the key-value pairs of a DiagnosticStatus as a dict."""
+    return {item.key: item.value for item in msg.values}
+
+
+def wait_for(predicate, what, timeout=TIMEOUT):
+    """Poll ``predicate()`` every 20 ms until it holds (TimeoutError naming ``what``)."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f'{what} within {timeout:g} s')
+        time.sleep(0.02)
+
+
+def closed_loop(client, offline, rows):
+    """
+    Run the plant and one feedback goal; return ``(result, feedback, plant status)`` and ok.
+
+    The node must have the plant's state (``x0_source: state topic`` on
+    /diagnostics) before the goal starts.  Each feedback command is compared
+    with the offline policy applied to the state the node reports.
+    """
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+    from qeelgs_interfaces.action import ExecutePlan
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    import numpy as np
+    statuses, nodes = [], []
+    reliable = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+    plant_sub = client.node.create_subscription(DiagnosticStatus, '/qeelgs_plant/status',
+                                                statuses.append, reliable)
+    node_sub = client.node.create_subscription(DiagnosticArray, '/diagnostics',
+                                               lambda msg: nodes.extend(msg.status), 10)
+    log = tempfile.NamedTemporaryFile(prefix='qeelgs_demo_plant_', suffix='.log', delete=False)
+    plant = start_plant(log)
+    try:
+        wait_for(lambda: any(status_values(s).get('x0_source') == 'state topic' for s in nodes),
+                 'the node did not report the plant\'s state')
+        status, result, commands, feedback = execute_plan(
+            client, ExecutePlan, ExecutePlan.Goal(p1=0.9, mode='feedback'))
+        wait_for(lambda: any(status_values(s)['step'] == status_values(s)['steps']
+                             for s in statuses), 'the plant did not reach the horizon')
+        code = plant.wait(TIMEOUT)
+    finally:
+        stop(plant)
+        log.close()
+        client.node.destroy_subscription(plant_sub)
+        client.node.destroy_subscription(node_sub)
+    policy = offline.feedback(p1=0.9).policy
+    same = all(list(f.command) == policy.command(f.step, np.asarray(f.state)).tolist()
+               for f in feedback)
+    ok = status_name(status) == 'SUCCEEDED' and code == 0 and len(feedback) > 0
+    ok &= compare(rows, 'feedback commands == policy(state)', same, True)
+    ok &= compare(rows, 'feedback stream == feedback + final',
+                  [list(f.command) for f in feedback] + [[0.0]] == commands, True)
+    if ok:
+        os.unlink(log.name)
+    else:
+        print(f'qeelgs demo: the plant\'s log: {log.name}', file=sys.stderr)
+    final = next(status_values(s) for s in statuses
+                 if status_values(s)['step'] == status_values(s)['steps'])
+    return (result, feedback, final, offline.feedback(p1=0.9).result), ok
 
 
 def run_validation(client, goal_type, goal):
@@ -273,20 +365,23 @@ def main():
         v_status, validation = run_validation(client, Validate,
                                               Validate.Goal(p1=0.9, p0=0.7, paths=20000, seed=1))
         ok &= validation.success
+
+        closed = client.call(ComputeMinEnergy, 'compute_min_energy',
+                             ComputeMinEnergy.Request(p1=0.9, p0=0.7, feedback=True))
+        expected = offline.feedback(p1=0.9, p0=0.7).result
+        ok &= closed.success
+        for name in ('e_min_feedback', 'e_min_feedback_zoh', 'kl_floor', 'feedback_ratio'):
+            ok &= compare(rows, f'energy.{name}', getattr(closed, name), getattr(expected, name))
+        loop, loop_ok = closed_loop(client, offline, rows)
+        ok &= loop_ok
     except TimeoutError as error:
         print(f'qeelgs demo: error: {error}', file=sys.stderr)
         ok = False
-        status = result = validation = None
+        status = result = validation = loop = None
     finally:
         client.close()
         rclpy.try_shutdown()
-        if process.poll() is None:
-            process.send_signal(signal.SIGINT)
-        try:
-            code = process.wait(20)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            code = process.wait()
+        code = stop(process)
         log.close()
 
     print()
@@ -300,11 +395,30 @@ def main():
         print(f'  plan                    {plan.trajectory.steps} steps, first command '
               f'{plan.trajectory.u[0]:.6g}, last {plan.trajectory.u[-1]:.6g}')
         print(f'  execute_plan            {status_name(status)}, {result.message}, '
-              f'{len(commands)} commands and {feedback} feedback messages received')
+              f'{len(commands)} commands and {len(feedback)} feedback messages received')
         if validation is not None:
             print(f'  validate (20000 paths)  {validation.message}; p1 estimate '
                   f'{validation.p1_estimate:.4f} +- {validation.p1_se:.4f} '
                   f'(expected {validation.p1_expected:.4f}), {status_name(v_status)}')
+    if loop is not None:
+        loop_result, loop_feedback, final, optimum = loop
+        occurred = float(final['event_statistic']) >= 0.0
+        print(f'  E_min with feedback     {closed.e_min_feedback:.12g} (continuous), '
+              f'{closed.e_min_feedback_zoh:.12g} (ZOH); kl floor {closed.kl_floor:.6g}, '
+              f'ratio {closed.feedback_ratio:.4f}')
+        print()
+        print(f'Closed loop: qeelgs_plant (seed {PLANT_SEED}) + ExecutePlan(mode=feedback), '
+              f'p0 = {optimum.p0:.6g} (the plant\'s state) -> p1 = 0.9')
+        print(f'  expected energy         {optimum.e_min_feedback_zoh:.6g} on average over '
+              f'paths (open loop: {optimum.e_min_zoh:.6g})')
+        print(f'  execute_plan            {loop_result.message}')
+        print(f'  success probability     {loop_feedback[0].success_probability:.4f} at step '
+              f'{loop_feedback[0].step}, {loop_feedback[-1].success_probability:.4f} at step '
+              f'{loop_feedback[-1].step}')
+        print(f'  energy used             {float(final["energy"]):.6g} '
+              f'over {final["steps"]} steps')
+        print(f'  event w^T x(T) >= a     {"occurred" if occurred else "missed"} '
+              f'(w^T x(T) - a = {float(final["event_statistic"]):.4g})')
     print()
     print('Online (node) against offline (engine in this process):')
     width = max((len(label) for label, *_ in rows), default=10)

@@ -2,12 +2,14 @@
 ``make demo`` (``scripts/demo.py``): two at once, and beside another qeelgs node.
 
 Each demo gets its own candidate domains (``QEELGS_DEMO_DOMAIN_ID``, two
-disjoint lists), so the two cannot meet.  A demo told to use only a domain
+disjoint lists), so the two cannot meet: each runs its node, its plant and
+its feedback goal, and reports the energy its plant used and the event.  A demo told to use only a domain
 where a qeelgs node already serves refuses with a message instead of driving
 that node.
 """
 
 import os
+import re
 import subprocess
 import sys
 
@@ -36,6 +38,9 @@ def test_two_demos_at_once_both_succeed(ros):
         assert demo.returncode == 0, output
         used += [d for d in domains if f'ROS_DOMAIN_ID={d} (private)' in output]
         assert 'all equal' in output and 'Traceback' not in output
+        assert 'feedback commands == policy(state)' in output
+        assert re.search(r'energy used +[0-9.e+-]+ over 10 steps', output), output
+        assert re.search(r'event w\^T x\(T\) >= a +(occurred|missed)', output), output
     assert len(used) == 2 and used[0] != used[1]
 
 
