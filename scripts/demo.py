@@ -25,6 +25,7 @@ never talk to each other's node.  Exit code 0 when
 the node answered and online and offline agree, 1 otherwise.
 """
 
+import contextlib
 import math
 import os
 import shutil
@@ -55,33 +56,35 @@ if ROOT not in sys.path:
     sys.path.insert(0, ROOT)
 
 
-def start_node(log):
-    """Start the node subprocess; its output goes to ``log``."""
-    script = shutil.which('qeelgs_node')
-    command = [script] if script else [sys.executable, '-m', 'qeelgs_ros.node']
-    command += ['--ros-args', '--params-file', PARAMS, '-p', f'state_timeout:={STATE_TIMEOUT}']
+def start(executable, module, options, log):
+    """Start ``executable`` (or ``python -m module``) on PARAMS with ``-p`` ``options``."""
+    script = shutil.which(executable)
+    command = [script] if script else [sys.executable, '-m', module]
+    command += ['--ros-args', '--params-file', PARAMS]
+    for name, value in options:
+        command += ['-p', f'{name}:={value}']
     return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
                             stdin=subprocess.DEVNULL, env=dict(os.environ), cwd=ROOT)
+
+
+def start_node(log):
+    """Start the node subprocess; its output goes to ``log``."""
+    return start('qeelgs_node', 'qeelgs_ros.node', [('state_timeout', STATE_TIMEOUT)], log)
 
 
 def start_plant(log):
     """Start ``qeelgs_plant`` on the node's parameter file; its output goes to ``log``."""
-    script = shutil.which('qeelgs_plant')
-    command = [script] if script else [sys.executable, '-m', 'qeelgs_ros.node.plant_main']
-    command += ['--ros-args', '--params-file', PARAMS, '-p', f'plant.seed:={PLANT_SEED}']
-    return subprocess.Popen(command, stdout=log, stderr=subprocess.STDOUT,
-                            stdin=subprocess.DEVNULL, env=dict(os.environ), cwd=ROOT)
+    return start('qeelgs_plant', 'qeelgs_ros.node.plant_main', [('plant.seed', PLANT_SEED)], log)
 
 
 def stop(process, timeout=20):
     """Stop a subprocess with SIGINT (killed after ``timeout`` s); return its exit code."""
     if process.poll() is None:
         process.send_signal(signal.SIGINT)
-    try:
+    with contextlib.suppress(subprocess.TimeoutExpired):
         return process.wait(timeout)
-    except subprocess.TimeoutExpired:
-        process.kill()
-        return process.wait()
+    process.kill()
+    return process.wait()
 
 
 def candidate_domains():
@@ -252,7 +255,7 @@ def closed_loop(client, offline, rows):
     plant = start_plant(log)
     try:
         wait_for(lambda: any(status_values(s).get('x0_source') == 'state topic' for s in nodes),
-                 'the node did not report the plant\'s state')
+                 "the node did not report the plant's state")
         status, result, commands, feedback = execute_plan(
             client, ExecutePlan, ExecutePlan.Goal(p1=0.9, mode='feedback'))
         wait_for(lambda: any(status_values(s)['step'] == status_values(s)['steps']
@@ -273,7 +276,7 @@ def closed_loop(client, offline, rows):
     if ok:
         os.unlink(log.name)
     else:
-        print(f'qeelgs demo: the plant\'s log: {log.name}', file=sys.stderr)
+        print(f"qeelgs demo: the plant's log: {log.name}", file=sys.stderr)
     final = next(status_values(s) for s in statuses
                  if status_values(s)['step'] == status_values(s)['steps'])
     return (result, feedback, final, offline.feedback(p1=0.9).result), ok
@@ -408,7 +411,7 @@ def main():
               f'ratio {closed.feedback_ratio:.4f}')
         print()
         print(f'Closed loop: qeelgs_plant (seed {PLANT_SEED}) + ExecutePlan(mode=feedback), '
-              f'p0 = {optimum.p0:.6g} (the plant\'s state) -> p1 = 0.9')
+              f"p0 = {optimum.p0:.6g} (the plant's state) -> p1 = 0.9")
         print(f'  expected energy         {optimum.e_min_feedback_zoh:.6g} on average over '
               f'paths (open loop: {optimum.e_min_zoh:.6g})')
         print(f'  execute_plan            {loop_result.message}')

@@ -14,14 +14,29 @@ import math
 
 import numpy as np
 
-__all__ = ['FeedbackCommands', 'OPEN_LOOP_FEEDBACK', 'PlanCommands']
+__all__ = ['FeedbackCommands', 'OPEN_LOOP_FEEDBACK', 'PlanCommands', 'StepCommands']
 
 #: Feedback fields that only the feedback modes fill (NaN in the open-loop modes).
 OPEN_LOOP_FEEDBACK = {'y': math.nan, 'success_probability': math.nan,
                       'failure_probability': math.nan}
 
 
-class PlanCommands:
+class StepCommands:
+    """
+    The length of a stream: ``steps`` commands of ``input_dim`` numbers, one every ``sample_time``.
+
+    ``point_per_step``: each command is also published as a one-point JointTrajectory.
+    """
+
+    point_per_step = False
+
+    def __init__(self, steps, sample_time, input_dim):
+        self.steps = steps
+        self.sample_time = sample_time
+        self.input_dim = input_dim
+
+
+class PlanCommands(StepCommands):
     """
     The open-loop stream: row k of the plan (clipped) at step k.
 
@@ -37,17 +52,10 @@ class PlanCommands:
 
     """
 
-    #: The whole plan is published at the start, not one point per step.
-    point_per_step = False
-
     def __init__(self, plan, commands, clipped, expected_shift):
-        self.plan = plan
-        self.commands = commands
-        self.clipped = clipped
-        self.expected_shift = expected_shift
-        self.steps = plan.steps
-        self.sample_time = plan.sample_time
-        self.input_dim = plan.input_dim
+        super().__init__(plan.steps, plan.sample_time, plan.input_dim)
+        self.plan, self.commands = plan, commands
+        self.clipped, self.expected_shift = clipped, expected_shift
 
     def step(self, k, now, send=True):
         """Return ``(row, feedback fields)`` of step k (None when not sent)."""
@@ -60,7 +68,7 @@ class PlanCommands:
         result.expected_shift = float(self.expected_shift)
 
 
-class FeedbackCommands:
+class FeedbackCommands(StepCommands):
     """
     The closed-loop stream: ``policy.command(k, x_k)`` (clipped) for the state of step k.
 
@@ -87,13 +95,8 @@ class FeedbackCommands:
     point_per_step = True
 
     def __init__(self, policy, predictor, latest, limits):
-        self.policy = policy
-        self.predictor = predictor
-        self.latest = latest
-        self.limits = limits
-        self.steps = policy.steps
-        self.sample_time = policy.sample_time
-        self.input_dim = policy.directions.shape[1]
+        super().__init__(policy.steps, policy.sample_time, policy.directions.shape[1])
+        self.policy, self.predictor, self.latest, self.limits = policy, predictor, latest, limits
         self.clipped = self.predicted = self.stale = 0
 
     def step(self, k, now, send=True):

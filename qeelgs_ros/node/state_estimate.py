@@ -150,7 +150,7 @@ class StateCallbacks:
 
     @property
     def latest_state(self):
-        """The newest accepted estimate (:class:`LatestEstimate`), or None."""
+        """Return the newest accepted estimate (:class:`LatestEstimate`), or None."""
         return self._latest_state
 
     def state_info_callback(self, msg, info):

@@ -3,9 +3,9 @@
 
 Each demo gets its own candidate domains (``QEELGS_DEMO_DOMAIN_ID``, two
 disjoint lists), so the two cannot meet: each runs its node, its plant and
-its feedback goal, and reports the energy its plant used and the event.  A demo told to use only a domain
-where a qeelgs node already serves refuses with a message instead of driving
-that node.
+its feedback goal, and reports the energy its plant used and the event.  A
+demo told to use only a domain where a qeelgs node already serves refuses
+with a message instead of driving that node.
 """
 
 import os

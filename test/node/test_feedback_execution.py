@@ -1,5 +1,5 @@
 """
-The closed loop over real topics: ``qeelgs_plant`` + ``qeelgs_node`` + ``ExecutePlan(mode='feedback')``.
+The closed loop over topics: ``qeelgs_plant`` + ``qeelgs_node`` + ``ExecutePlan(mode='feedback')``.
 
 The node and the plant run as subprocesses on one parameter file (the drone,
 a random initial state, 10 steps of 0.5 s; ``late_tolerance`` large, so no
@@ -11,8 +11,6 @@ the previous step (predicted).  The service answers (``~/compute_tradeoff``,
 the closed-loop figures of ``~/compute_min_energy``) must equal the engine's.
 """
 
-import shutil
-import sys
 import time
 
 from action_msgs.msg import GoalStatus
@@ -29,8 +27,9 @@ from qeelgs_ros.node.state_estimate import ESTIMATE_KINDS
 from qeelgs_ros.params import load_model
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
-from support.ros_harness import (node_command, NodeProcess, RosClient, serve, STARTUP_TIMEOUT,
-                                 TIMEOUT)
+from support.ros_harness import NodeProcess, RosClient, serve, STARTUP_TIMEOUT, TIMEOUT
+# The plant subprocess of the plant's own tests (the same folder).
+from test_plant_node import LOOP_PARAMETERS as PLANT_LOOP, PlantProcess as Plant
 import yaml
 
 pytestmark = pytest.mark.ros
@@ -38,33 +37,11 @@ pytestmark = pytest.mark.ros
 SEED = 5
 P1 = 0.9
 COMMANDS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-#: Node and plant parameters of every node in every namespace (``/**``).
-LOOP_PARAMETERS = {
-    'system': {'state_dim': 2, 'A': [0.0, 1.0, 0.0, 0.0], 'B': [0.0, 1.0],
-               'Sigma': [0.25, 0.0, 0.0, 0.25]},
-    'event': {'w': [1.0, 0.0], 'threshold': 0.0},
-    'initial_state': {'x0': [0.0, 0.0], 'P0': [0.04, 0.0, 0.0, 0.01]},
-    'horizon': 5.0,
-    'sample_time': 0.5,
-    'late_tolerance': 3600.0,
-    'state_timeout': 1.25,
-}
+#: Node and plant parameters of every node in every namespace (``/**``): the plant tests' drone
+#: (a random initial state, 10 steps of 0.5 s), no step skipped, a state_timeout of 2.5 steps.
+LOOP_PARAMETERS = dict(PLANT_LOOP, late_tolerance=3600.0, state_timeout=1.25)
 #: Wait for a goal's result: its policy is computed first (seconds on a loaded machine).
 GOAL_TIMEOUT = STARTUP_TIMEOUT + LOOP_PARAMETERS['horizon']
-
-
-def plant_command():
-    """Return the command that starts the plant (``qeelgs_plant`` when it is installed)."""
-    script = shutil.which('qeelgs_plant')
-    return [script] if script else [sys.executable, '-m', 'qeelgs_ros.node.plant_main']
-
-
-class Plant(NodeProcess):
-    """``qeelgs_plant`` in a subprocess: the harness's NodeProcess with the plant's command."""
-
-    def _start(self):
-        self.command = plant_command() + self.command[len(node_command()):]
-        super()._start()
 
 
 @pytest.fixture(scope='module')
@@ -85,7 +62,7 @@ def node(ros, loop_file):
 
 
 def chain_of(solver):
-    """The ZOH chain of the configured sample time (the node's predictor)."""
+    """Return the ZOH chain of the configured sample time (the node's predictor's)."""
     model = solver.model
     return solver.cache.sampled(model.horizon, model.sample_time).chain
 
@@ -316,4 +293,5 @@ def test_a_feedback_goal_without_a_state_aborts_with_the_reason(ros, loop_file, 
     finally:
         process.cleanup()
     assert code == 0, stderr
-    assert 'execute_plan: aborted: state: no state estimate' in stderr and 'Traceback' not in stderr
+    assert 'execute_plan: aborted: state: no state estimate' in stderr
+    assert 'Traceback' not in stderr

@@ -142,7 +142,7 @@ def check_not_given(ask, client, interface, field):
 
 
 def check_one_array(ask, client, interface, field):
-    """An empty array is not given: with another one it is answered, given as well it is not."""
+    """Check that an empty array is not given: answered with another one, refused with two."""
     for arrays in ({}, {'p1': [0.9], 'q1': [0.1]}, {'q1': [0.1], 'energy': [1.0]}):
         refused = ask(interface, **arrays)
         assert refused[0] == 'refused' and 'give exactly one of the arrays' in refused[1]

@@ -165,8 +165,8 @@ def test_bad_goal_is_rejected_with_the_reason(node, client, goal, words):
     ({'p1': 0.9, 'mode': 'feedback', 'sample_time': 1e-7},
      'sample_time: the plan would have 10000000 steps, more than max_plan_steps = 1000000'),
     ({'p1': 0.5, 'mode': 'feedback'}, 'p1: p1 equals p0: there is nothing to control'),
-    ({'p1': 0.9, 'mode': 'closed'}, "mode: must be one of zoh, discrete, feedback, "
-                                    "feedback_discrete, got 'closed'"),
+    ({'p1': 0.9, 'mode': 'closed'},
+     'mode: must be one of zoh, discrete, feedback, feedback_discrete, got ' + repr('closed')),
 ], ids=['sample-time', 'p1', 'too-many-steps', 'p1-is-p0', 'mode'])
 def test_bad_feedback_goal_is_rejected_with_the_reason(node, client, goal, words):
     handle = send_goal_response(client, ExecutePlan, 'execute_plan', ExecutePlan.Goal(**goal))
