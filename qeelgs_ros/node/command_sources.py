@@ -14,6 +14,8 @@ import math
 
 import numpy as np
 
+from ..engine import ModelError
+
 __all__ = ['FeedbackCommands', 'OPEN_LOOP_FEEDBACK', 'PlanCommands', 'StepCommands']
 
 #: Feedback fields that only the feedback modes fill (NaN in the open-loop modes).
@@ -110,12 +112,15 @@ class FeedbackCommands(StepCommands):
         Raises
         ------
         ModelError
-            ``state: ...`` when no state estimate has come to start from.
+            ``state: ...`` when no state estimate has come to start from, or
+            when the state (a prediction of an unstable plant) is not finite.
 
         """
         state, kind = self.predictor.advance(self.latest(), now)
         if not send:
             return None, None
+        if not np.isfinite(state).all():  # a prediction beyond the floating-point range
+            raise ModelError('state', f'the {kind} state of step {k} is not finite: no command')
         policy = self.policy
         command = policy.command(k, state)
         if self.limits is not None:

@@ -391,7 +391,7 @@ class ExecuteCallbacks:
                 goal_handle.publish_feedback(ExecutePlan.Feedback(
                     step=k, time_from_start=k * dt, command=command.data,
                     steps_skipped=skipped, **fields))
-        except ModelError as error:  # a feedback goal without a state to start from
+        except ModelError as error:  # a feedback goal without a usable state
             refused = error
         except GONE as error:  # the context went down mid-step
             run.stop('shutdown' if not self.context.ok()
@@ -400,9 +400,12 @@ class ExecuteCallbacks:
         result.steps_skipped = skipped
         self._stream_stats.record(source.steps, skipped, result.steps_clipped)
         self._stats.count_estimates(result.estimates_predicted, result.estimates_stale)
-        if refused is not None:  # nothing was sent: nothing to stop
+        if refused is not None:
             self.get_logger().warning(f'execute_plan: aborted: {refused}')
-            return self._abort(goal_handle, result, 'execute_plan', refused)
+            if not result.steps_published:  # nothing was sent: nothing to stop
+                return self._abort(goal_handle, result, 'execute_plan', refused)
+            self._stats.note(error=f'execute_plan: {refused}')
+            run.stop(str(refused))  # the final command follows, as at any other end
         result.final_command = self._send_final(
             settings, last, source.input_dim,
             early=run.stop_reason is not None or source.point_per_step)

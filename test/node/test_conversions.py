@@ -264,3 +264,18 @@ def test_feedback_commands_are_the_policy_clipped_and_counted(solver):
     result = ExecutePlan.Result()
     clipped.fill(result)
     assert result.estimates_predicted == 1 and math.isnan(result.planned_shift)
+
+
+def test_a_state_out_of_range_gives_no_command(solver):
+    from qeelgs_ros.node.command_sources import FeedbackCommands
+    from qeelgs_ros.node.state_estimate import LatestEstimate, StatePredictor
+    policy = solver.feedback(p1=0.9).policy
+    chain = solver.cache.sampled(1.0, 0.1).chain
+    huge = LatestEstimate(mean=np.array([1.7e308, 1.7e308]), received=0, sequence=1)
+    commands = FeedbackCommands(policy, StatePredictor(chain.A_d, chain.B_d, 10 ** 9),
+                                lambda: huge, None)
+    row, fields = commands.step(0, 0)
+    assert np.isfinite(row).all() and fields['estimate'] == 'measured'
+    with pytest.raises(ModelError) as error:
+        commands.step(1, 1)  # the prediction overflows
+    assert str(error.value) == 'state: the predicted state of step 1 is not finite: no command'
