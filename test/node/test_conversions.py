@@ -239,21 +239,25 @@ def test_predictor_measures_new_fresh_estimates_and_predicts_the_rest():
     assert kind == 'stale' and np.array_equal(y, A_d @ x + B_d @ [3.0])
 
 
-def test_feedback_commands_are_the_policy_clipped_and_counted(solver):
+def feedback_commands(solver, mean, limits=None):
+    """Return the drone's policy, its chain, one estimate and the commands of that estimate."""
     from qeelgs_ros.node.command_sources import FeedbackCommands
     from qeelgs_ros.node.state_estimate import LatestEstimate, StatePredictor
     policy = solver.feedback(p1=0.9).policy
     chain = solver.cache.sampled(1.0, 0.1).chain
-    estimate = LatestEstimate(mean=np.array([0.0, 0.0]), received=0, sequence=1)
-    free = FeedbackCommands(policy, StatePredictor(chain.A_d, chain.B_d, 10 ** 9),
-                            lambda: estimate, None)
+    estimate = LatestEstimate(mean=np.array(mean), received=0, sequence=1)
+    return policy, chain, estimate, FeedbackCommands(
+        policy, StatePredictor(chain.A_d, chain.B_d, 10 ** 9), lambda: estimate, limits)
+
+
+def test_feedback_commands_are_the_policy_clipped_and_counted(solver):
+    policy, chain, estimate, free = feedback_commands(solver, [0.0, 0.0])
     row, fields = free.step(0, 0)
     assert np.array_equal(row, policy.command(0, estimate.mean))
     assert fields['estimate'] == 'measured'
     assert fields['success_probability'] == float(policy.success_probability(0, [0, 0])[0])
     limit = 0.5 * abs(row[0])
-    clipped = FeedbackCommands(policy, StatePredictor(chain.A_d, chain.B_d, 10 ** 9),
-                               lambda: estimate, np.array([limit]))
+    clipped = feedback_commands(solver, [0.0, 0.0], np.array([limit]))[3]
     row, _ = clipped.step(0, 0)
     assert row.tolist() == [math.copysign(limit, policy.command(0, estimate.mean)[0])]
     row, fields = clipped.step(1, 10 ** 8)  # no new estimate: predicted with the clipped command
@@ -267,13 +271,7 @@ def test_feedback_commands_are_the_policy_clipped_and_counted(solver):
 
 
 def test_a_state_out_of_range_gives_no_command(solver):
-    from qeelgs_ros.node.command_sources import FeedbackCommands
-    from qeelgs_ros.node.state_estimate import LatestEstimate, StatePredictor
-    policy = solver.feedback(p1=0.9).policy
-    chain = solver.cache.sampled(1.0, 0.1).chain
-    huge = LatestEstimate(mean=np.array([1.7e308, 1.7e308]), received=0, sequence=1)
-    commands = FeedbackCommands(policy, StatePredictor(chain.A_d, chain.B_d, 10 ** 9),
-                                lambda: huge, None)
+    commands = feedback_commands(solver, [1.7e308, 1.7e308])[3]
     row, fields = commands.step(0, 0)
     assert np.isfinite(row).all() and fields['estimate'] == 'measured'
     with pytest.raises(ModelError) as error:
