@@ -100,7 +100,8 @@ def _run(command):
 
 
 def _startup(reps):
-    energy = _command() + ['energy', '--params', DRONE, '--p0', '0.7', '--p1', '0.9', '--open-loop']
+    energy = _command() + ['energy', '--params', DRONE, '--p0', '0.7', '--p1', '0.9',
+                            '--open-loop']
     imports = [sys.executable, '-c', 'import numpy, scipy.linalg']
     timing = common.interleaved({'qeelgs_energy': _run(energy), 'imports': _run(imports)},
                                 reps, numbers={'qeelgs_energy': 1, 'imports': 1})
@@ -117,7 +118,7 @@ def _large_file(path, n, reps):
         read_document(path)
         scipy.linalg.expm(block)
     energy = _command() + ['energy', '--params', path, '--p0', '0.5', '--p1', '0.9',
-                            '--open-loop']
+                           '--open-loop']
     timing = common.interleaved({'qeelgs_energy': _run(energy), 'expm_and_parse': floor},
                                 reps, numbers={'qeelgs_energy': 1, 'expm_and_parse': 1},
                                 warmup=False, min_reps=1)

@@ -11,6 +11,7 @@ from . import options
 from .output import emit, write_csv
 from .records import energy_record, tidy_record
 from ..engine import ModelError, Solver
+from ..engine.results import FEEDBACK_ABSENT
 from ..params.model_parameters import model_from_parameters, plan_step_limit
 from ..params.parameter_file import load_parameter_file
 
@@ -33,14 +34,13 @@ def energy(args):
     query = {'p1': args.p1, 'q1': args.q1, 'p0': args.p0, 'q0': args.q0, 'w': args.w,
              'horizon': args.horizon}
     result = solver.min_energy(**query)
-    if args.open_loop:
-        feedback = 'closed-loop figures not computed (--open-loop)'
-    else:
+    feedback = None
+    if not args.open_loop:
         try:
             feedback = solver.feedback(**query).result
         except ModelError as error:
             # The open-loop answer stands; the closed loop says why it is absent.
-            feedback = f'closed-loop figures absent: {error}'
+            feedback = f'{FEEDBACK_ABSENT}: {error}'
     emit('energy', energy_record(result, feedback), args.json)
     return 0
 

@@ -7,7 +7,7 @@ are in :mod:`qeelgs_ros.cli.actions`.)
 The options are those of the offline subcommands (without ``--params``) plus
 ``--node`` (default ``/qeelgs``) and ``--timeout``.  The output has the keys
 and values of the offline command's output, so the two can be diffed.
-``energy --feedback`` adds the closed-loop figures (``Solver.feedback``);
+``energy`` asks for the closed-loop figures too (``Solver.feedback``; ``--open-loop``: not);
 ``tradeoff`` takes comma-separated lists (``--p1 0.6,0.9`` or ``--q1`` or
 ``--energy``) and prints one row per point (``--json``: the arrays of
 ``TradeoffResult.to_dict()``).
@@ -67,7 +67,7 @@ def build_request(kind, args, request_type):
         request.mode = args.mode or ''
         request.publish = bool(args.publish)
     if kind == 'energy':
-        request.feedback = bool(args.feedback)
+        request.feedback = not args.open_loop
     return request
 
 
@@ -158,7 +158,8 @@ def register(subparsers, parent):
     }
     for kind, (_, _, help_text) in SERVICES.items():
         sub = kinds.add_parser(kind, parents=[parent], help=help_text, description=help_text)
-        options.add_node(sub, TRADEOFF_TIMEOUT if kind == 'tradeoff' else DEFAULT_TIMEOUT,
+        slow = kind in ('tradeoff', 'energy')  # a first closed-loop question takes seconds
+        options.add_node(sub, TRADEOFF_TIMEOUT if slow else DEFAULT_TIMEOUT,
                          'the service and its answer')
         for add in adders[kind]:
             add(sub)
@@ -168,8 +169,8 @@ def register(subparsers, parent):
             sub.add_argument('--publish', action='store_true',
                              help='the node also publishes the plan on ~/control_trajectory')
         if kind == 'energy':
-            sub.add_argument('--feedback', action='store_true',
-                             help='also the closed-loop figures (e_min_feedback, kl_floor, ...; '
-                                  'a first question takes about 0.5 s)')
+            sub.add_argument('--open-loop', action='store_true',
+                             help='only the open-loop figures (feedback: false; the closed-loop '
+                                  'optimum, a dynamic program, is not computed)')
         sub.set_defaults(handler=_handler(kind))
     actions.register(kinds, parent)

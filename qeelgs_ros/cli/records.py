@@ -71,13 +71,16 @@ def energy_record(energy, feedback):
     ----------
     energy : EnergyResult
         ``Solver.min_energy``; its keys keep their order.
-    feedback : FeedbackResult or str
+    feedback : FeedbackResult or str or None
         ``Solver.feedback(...).result``, whose :func:`feedback_fields` follow; or,
-        when the closed loop was refused, the reason (``feedback_reason``).
+        when the closed loop was refused, the reason (``feedback_reason``); None:
+        not asked (``--open-loop``).
 
     """
     record = energy.to_dict()
-    if isinstance(feedback, str):
+    if feedback is None:
+        pass
+    elif isinstance(feedback, str):
         record['feedback_reason'] = feedback
     else:
         record.update(feedback_fields(feedback))

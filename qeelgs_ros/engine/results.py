@@ -6,8 +6,11 @@ from typing import List, Optional
 
 import numpy as np
 
-__all__ = ['DirectionStatistics', 'EnergyResult', 'json_safe', 'PlanResult',
+__all__ = ['FEEDBACK_ABSENT', 'DirectionStatistics', 'EnergyResult', 'json_safe', 'PlanResult',
            'ProbabilityResult', 'Record', 'SnrResult']
+
+#: Start of the reason given when an energy answer has no closed-loop figures.
+FEEDBACK_ABSENT = 'closed-loop figures absent'
 
 
 def json_safe(value):

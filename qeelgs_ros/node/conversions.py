@@ -28,7 +28,8 @@ import numpy as np
 from ..cli.records import SAMPLED_KEYS, tidy_record  # noqa: F401 - SAMPLED_KEYS re-exported
 from ..engine import ModelError
 from ..engine.feedback_tradeoff import TradeoffResult
-from ..engine.results import EnergyResult, PlanResult, ProbabilityResult, SnrResult
+from ..engine.results import (EnergyResult, FEEDBACK_ABSENT, PlanResult, ProbabilityResult,
+                              SnrResult)
 
 #: Result record type of each ``qeelgs`` subcommand.
 RESULT_TYPES = {
@@ -419,6 +420,8 @@ def record_from_response(kind, response, energy=None):
             record[name] = '' if ok else response.message
         elif name == 'energy' and kind == 'probability' and energy is not None:
             record[name] = float(energy)
+    if kind == 'energy' and response.message.startswith(FEEDBACK_ABSENT):
+        record['feedback_reason'] = response.message
     if kind == 'energy' and not math.isnan(response.e_min_feedback):
         for name in FEEDBACK_FIELDS:
             value = _plain(getattr(response, name))

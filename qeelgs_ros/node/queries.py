@@ -13,6 +13,7 @@ from qeelgs_interfaces.srv import (ComputeMinEnergy, ComputeProbability, Compute
 
 from . import conversions
 from ..engine import ModelError
+from ..engine.results import FEEDBACK_ABSENT
 
 __all__ = ['INTERNAL_ERRORS', 'QueryCallbacks', 'SCALAR_QUERIES']
 
@@ -71,9 +72,13 @@ class QueryCallbacks:
 
         def compute(solver):
             kwargs = conversions.energy_kwargs(request, solver.model.state_dim)
-            energy = solver.min_energy(**kwargs)
-            closed_loop = solver.feedback(**kwargs)
-            conversions.success(response, energy)
+            conversions.success(response, solver.min_energy(**kwargs))
+            try:
+                closed_loop = solver.feedback(**kwargs)
+            except ModelError as error:
+                # The open-loop answer stands; the message says why the closed loop is absent.
+                response.message = f'{FEEDBACK_ABSENT}: {error}'
+                return response
             return conversions.fill_feedback(response, closed_loop.result)
         return self._answer('compute_min_energy', ComputeMinEnergy.Response, compute)
 

@@ -157,7 +157,7 @@ def test_query_tradeoff_refused_exits_2(client, capsys):
 
 
 def test_query_energy_feedback_adds_the_closed_loop_figures(client, capsys):
-    code, out, err = run(capsys, 'query', 'energy', '--p1', '0.9', '--p0', '0.6', '--feedback',
+    code, out, err = run(capsys, 'query', 'energy', '--p1', '0.9', '--p0', '0.6',
                          '--json', '--timeout', '300')
     assert code == 0, err
     record = json.loads(out)
@@ -168,5 +168,5 @@ def test_query_energy_feedback_adds_the_closed_loop_figures(client, capsys):
         assert record[name] == (None if value == float('inf') else value), name
     assert record['e_min'] == solver.min_energy(p1=0.9, p0=0.6).e_min
     code, out, err = run(capsys, 'query', 'energy', '--p1', '0.9', '--p0', '0.6', '--json',
-                         '--timeout', '20')
+                         '--open-loop', '--timeout', '20')
     assert code == 0 and 'e_min_feedback' not in json.loads(out), err

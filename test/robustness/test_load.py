@@ -47,7 +47,7 @@ def test_an_answer_mixing_a_and_b_matches_neither(oracles):
     response = ComputeMinEnergy.Response(success=True, message='ok')
     for name, kind in response.get_fields_and_field_types().items():
         if name not in ('success', 'message'):
-            setattr(response, name, fuzz._expected_field(kind, getattr(a.result, name)))
+            setattr(response, name, fuzz._expected_field(kind, getattr(a.result, name, None)))
     assert fuzz.judge(case, response, a).ok and not fuzz.judge(case, response, b).ok
     response.r2 = b.result.r2  # one field of B's Gramians with A's baseline
     assert not fuzz.judge(case, response, a).ok and not fuzz.judge(case, response, b).ok

@@ -21,8 +21,8 @@ hundred hostile ``~/state`` messages are sent at the end.
 Every answer is checked against the engine, run in this process on the same
 model (the oracle, :class:`Oracle`): the request is mapped the way the node
 documents it (0 or empty: the configured value; the length of ``w`` is checked
-before anything else; plans longer than ``max_plan_steps`` are refused with
-field ``sample_time``), then the engine answers.  A correct answer is
+before anything else), then the engine answers, with the node's
+``max_plan_steps`` (its refusal of longer plans is the node's).  A correct answer is
 
 * the engine's result: ``success: true``, the message ``ok`` (or the
   engine's reason), and every response field equal to the result field of the
@@ -61,7 +61,7 @@ SERVICES = {
 }
 #: Relative tolerance of a value that is not bit-identical to the engine's.
 RTOL = 1e-12
-#: The node's default ``max_plan_steps`` (a node-level limit on plans, before the engine).
+#: The node's default ``max_plan_steps`` (the solver's limit on plans).
 MAX_PLAN_STEPS = 1_000_000
 #: Words in the node's log that mean something went wrong inside it.
 LOG_ALARMS = ('Traceback', 'internal error', 'terminate called', 'Segmentation fault')
@@ -320,7 +320,7 @@ class Oracle:
     def __init__(self, model, max_plan_steps=MAX_PLAN_STEPS):
         from qeelgs_ros.engine import Solver
         self.model = model
-        self.solver = Solver(model)
+        self.solver = Solver(model, max_plan_steps=max_plan_steps)
         self.max_plan_steps = max_plan_steps
 
     def expect(self, case):
@@ -357,21 +357,8 @@ class Oracle:
         if case.service == 'energy':
             return solver.min_energy(p1=p1, q1=q1, p0=p0, q0=q0, w=w, horizon=horizon)
         sample_time = _given(f.get('sample_time', 0.0))
-        self._check_plan_steps(horizon, sample_time)
         return solver.plan(p1=p1, q1=q1, p0=p0, q0=q0, w=w, horizon=horizon,
                            sample_time=sample_time, mode=f.get('mode') or 'zoh')
-
-    def _check_plan_steps(self, horizon, sample_time):
-        from qeelgs_ros.engine import ModelError
-        from qeelgs_ros.engine.model import request_horizon, request_sample_time, steps_for
-        try:
-            steps = steps_for(request_horizon(self.model, horizon),
-                              request_sample_time(self.model, sample_time))
-        except (ModelError, TypeError, ZeroDivisionError):
-            return  # the engine says what is wrong
-        if steps > self.max_plan_steps:
-            raise ModelError('sample_time', f'the plan would have {steps} steps, more than '
-                                            f'max_plan_steps = {self.max_plan_steps}')
 
 
 # -- comparing an answer with the engine ---------------------------------------------------
