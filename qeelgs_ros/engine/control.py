@@ -20,8 +20,14 @@ from .gramians import Factor
 from .inputs import numbers
 
 __all__ = ['adjoint_sequence', 'ContinuousControl', 'effort_factor', 'EffortFactor',
-           'input_rank', 'M_RANK_RTOL', 'noise_factor', 'quadratic_sum', 'zoh_sequence']
+           'input_rank', 'M_RANK_RTOL', 'noise_factor', 'NOISE_RANK_RTOL', 'quadratic_sum',
+           'range_excess', 'resolved_triangle', 'zoh_sequence']
 
+#: Relative eigenvalue threshold of the noise: a direction of Sigma's correlation matrix
+#: (or a Cholesky pivot, relative to its diagonal entry) counts when it exceeds
+#: ``k * eps`` times the largest (k coordinates).  Only cancellation makes a rank,
+#: never a small noise level: the rule is the same in any units of the coordinates.
+NOISE_RANK_RTOL = float(np.finfo(float).eps)
 #: Relative singular-value threshold of the input matrix: a direction of range(B) counts
 #: when its singular value exceeds ``max(n, m) * eps * sigma_max(B)`` (the rule of
 #: ``numpy.linalg.matrix_rank``).  Rank is a property of B, never of the noise.
@@ -89,17 +95,139 @@ def _row_norms(matrix):
 
 
 def noise_factor(Sigma, field='system.Sigma'):
-    """Return the Cholesky :class:`Factor` of an SPD noise covariance, or raise ModelError."""
+    """
+    Return a :class:`Factor` ``F F^T = Sigma`` of a PSD noise covariance, or raise ModelError.
+
+    Positive definite (every Cholesky pivot above the rounding level of its own
+    diagonal entry, :func:`resolved_triangle`): the Cholesky factor, shape (n, n).
+    Otherwise the factor of rank r < n of :func:`_correlation_factor`, shape (n, r).
+    """
     try:
         with np.errstate(over='ignore', invalid='ignore'):
             lower = np.linalg.cholesky(Sigma)
     except np.linalg.LinAlgError:
-        raise ModelError(
-            field, 'is numerically singular (Cholesky factorization failed)') from None
-    if not np.isfinite(lower).all():
+        lower = None
+    if lower is not None and not np.isfinite(lower).all():
         raise NumericalLimitError(field, 'overflows: its Cholesky factor exceeds the '
                                   'floating-point range')
-    return Factor(lower, Sigma.shape[0] * _EPS * _row_norms(lower))
+    if lower is not None and resolved_triangle(lower):
+        return Factor(lower, Sigma.shape[0] * _EPS * _row_norms(lower))
+    with np.errstate(over='ignore', invalid='ignore'):
+        factor = _correlation_factor(Sigma)
+    if not factor.root.size:
+        raise ModelError(field, 'is zero: without noise every event has probability 0 or 1; '
+                         'it must be positive definite or a nonzero positive semidefinite matrix')
+    if not (np.isfinite(factor.root).all() and np.isfinite(factor.row_error).all()):
+        raise NumericalLimitError(field, 'overflows: its factor exceeds the floating-point range')
+    return factor
+
+
+def resolved_triangle(lower):
+    """
+    Whether a lower-triangular factor is nonsingular beyond rounding.
+
+    Every pivot must exceed the rounding level of its own row: ``L_ii^2 > n eps |L_i|^2``
+    (``|L_i|^2 = Sigma_ii``).  A pivot that cancels to that level is a rank the data
+    cannot tell from zero; a small noise level on its own is no reason to cut (the
+    rule is unchanged when the coordinates are rescaled).
+    """
+    n = lower.shape[0]
+    if lower.shape != (n, n) or np.triu(lower, 1).any():
+        return False
+    rows = _row_norms(lower) ** 2
+    with np.errstate(over='ignore', invalid='ignore', divide='ignore'):
+        return bool(np.all(np.diag(lower) ** 2 > n * NOISE_RANK_RTOL * rows) and np.all(
+            rows > 0.0))
+
+
+def _correlation_factor(Sigma):
+    """
+    Return the rank-revealing :class:`Factor` of a PSD Sigma that is not positive definite.
+
+    With ``D = diag(Sigma)`` and the correlation matrix ``C = D^-1/2 Sigma D^-1/2`` of
+    the coordinates with ``D_i > 0`` (the others carry no noise: their rows are zero),
+    ``C = V diag(lambda) V^T`` and the eigenvalues above ``k eps lambda_max`` (k
+    coordinates, the rule of ``numpy.linalg.matrix_rank``) are kept:
+    ``F = D^1/2 V_r diag(lambda_r)^1/2``.  Deciding on C, not on Sigma, makes the rank
+    independent of the units of each coordinate: only cancellation counts, never a
+    small noise level.  The row error is ``k eps (|F_i| + lambda_max / sqrt(lambda_r))``
+    scaled by ``D_i^1/2`` (an eigenvector is known to ``eps lambda_max / gap``), and
+    ``sqrt(k eps lambda_max D_i)`` more when eigenvalues were cut (what they may carry).
+    """
+    n = Sigma.shape[0]
+    diagonal = np.diag(Sigma)
+    noisy = np.flatnonzero(diagonal > 0.0)
+    root = np.zeros((n, 0))
+    error = np.zeros(n)
+    if not noisy.size:
+        return Factor(root, error)
+    scale = np.sqrt(diagonal[noisy])
+    with np.errstate(over='ignore', invalid='ignore'):
+        correlation = Sigma[np.ix_(noisy, noisy)] / scale[:, None] / scale[None, :]
+    values, vectors = np.linalg.eigh(_symmetric_part(correlation))
+    count = noisy.size
+    cut = count * NOISE_RANK_RTOL * float(values[-1])
+    keep = values > cut
+    scaled = vectors[:, keep] * np.sqrt(values[keep])
+    scaled_error = count * _EPS * (_row_norms(scaled) + float(values[-1]) / math.sqrt(
+        float(values[keep][0])))
+    if not keep.all():
+        scaled_error = np.hypot(scaled_error, math.sqrt(cut))
+    root = np.zeros((n, scaled.shape[1]))
+    root[noisy] = scale[:, None] * scaled
+    error[noisy] = scale * scaled_error
+    return Factor(root, error)
+
+
+def range_excess(sigma_root, B, input_error=0.0):
+    """
+    Return ``(outside, tolerance)``: how far range(B) leaves range(Sigma), relative to |B|.
+
+    ``outside = sigma_max((I - P) B) / sigma_max(B)`` with P the orthogonal projector
+    onto the range of the factor.  The tolerance is the rank rule of B
+    (``max(n, m) eps``, :data:`M_RANK_RTOL`) widened by what the factor's row errors
+    allow the subspace to move (their largest relative size times the factor's
+    condition number), and by ``input_error / |B|`` for a computed B: below it, the
+    excess is rounding of B or of Sigma's range.
+    """
+    B = np.asarray(B, dtype=float)
+    root = sigma_root.root
+    n, m = B.shape
+    top = float(np.linalg.norm(B, 2)) if B.size else 0.0
+    if top == 0.0:
+        return 0.0, 0.0
+    basis, singular, _ = np.linalg.svd(root, full_matrices=False)
+    rank = int(np.count_nonzero(singular > 0.0))
+    basis = basis[:, :rank]
+    residual = B - basis @ (basis.T @ B)
+    outside = float(np.linalg.norm(residual, 2)) / top
+    rows = _row_norms(root)
+    relative = np.divide(sigma_root.row_error, rows, out=np.zeros_like(rows), where=rows > 0.0)
+    condition = float(singular[0] / singular[rank - 1]) if rank else 1.0
+    tolerance = (max(n, m) * M_RANK_RTOL + float(relative.max(initial=0.0)) * condition
+                 + input_error / top)
+    return outside, tolerance
+
+
+def _whitening(sigma_root):
+    """
+    Return ``X -> L^-1 X`` for a nonsingular lower-triangular factor, else ``X -> F^+ X``.
+
+    ``F^+ X`` is the minimum-norm solution of ``F Y = X``; for X in range(F),
+    ``X^T Sigma^+ X = |F^+ X|^2``.  The pseudo-inverse cuts the singular values of the
+    row-scaled factor at the rank rule of :func:`noise_factor` (rows of zero norm are
+    the coordinates without noise).
+    """
+    root = sigma_root.root
+    if resolved_triangle(root):
+        return lambda X: scipy.linalg.solve_triangular(root, X, lower=True)
+    rows = _row_norms(root)
+    scale = np.where(rows > 0.0, rows, 1.0)
+    left, singular, right_t = np.linalg.svd(root / scale[:, None], full_matrices=False)
+    keep = singular > max(root.shape) * NOISE_RANK_RTOL * (singular[0] if singular.size else 0.0)
+    left, singular, right_t = left[:, keep], singular[keep], right_t[keep]
+    # F = D U s V^T with D the row norms: F^+ X = V s^-1 U^T D^-1 X for X in range(F).
+    return lambda X: right_t.T @ ((left.T @ (X / scale[:, None])) / singular[:, None])
 
 
 def _weighted_effort(B, R):
@@ -119,6 +247,65 @@ def _weighted_effort(B, R):
                         root=Factor(root, (R.shape[0] + skeel) * _EPS * _row_norms(root)),
                         input_root=root,
                         gain=pinv @ B.T, rank=R.shape[0])
+
+
+def _admissible_inputs(sigma_root, B, field, input_error):
+    """
+    Return None when range(B) lies in range(Sigma), else a basis of the inputs that keep it there.
+
+    For the plant's own Sigma (``field == 'system.Sigma'``) a B that leaves it is refused
+    (:func:`range_refusal`).  For the sampled chain (an explicit R lets B leave range(Sigma),
+    and ``Sigma_d`` may be singular where A never spreads the noise) the inputs U with
+    ``B_d U`` outside range(Sigma_d) have an infinite divergence and are never optimal: the
+    discrete metric is the least divergence over the others, the null space Z of
+    ``(I - P) B_d`` (singular values at most the tolerance times ``|B_d|``).
+    """
+    outside, tolerance = range_excess(sigma_root, B, input_error)
+    if not outside > tolerance:
+        return None
+    if field == 'system.Sigma':
+        raise ModelError(field, range_refusal(sigma_root.root.shape[1], B.shape[0], outside,
+                                              tolerance))
+    basis, singular, _ = np.linalg.svd(sigma_root.root, full_matrices=False)
+    basis = basis[:, singular > 0.0]
+    residual = B - basis @ (basis.T @ B)
+    _, values, right_t = np.linalg.svd(residual, full_matrices=True)
+    top = float(np.linalg.norm(B, 2))
+    small = np.ones(B.shape[1], dtype=bool)
+    small[:values.size] = values <= tolerance * top
+    return right_t[small].T
+
+
+def _restricted_effort(B, admissible, whiten, sigma_root, input_error):
+    """Return the :class:`EffortFactor` of the inputs ``U = Z V`` (Z admissible), in terms of U."""
+    n, m = B.shape
+    with np.errstate(over='ignore', invalid='ignore', divide='ignore'):
+        whitened = whiten(B)
+        weight = whitened.T @ whitened
+    if not admissible.shape[1]:
+        return EffortFactor(weight=_symmetric_part(weight), weight_root=whitened,
+                            pinv=np.zeros((m, m)), pinv_root=np.zeros((m, 0)),
+                            gram_weight=np.zeros((n, n)),
+                            root=Factor(np.zeros((n, 0)), np.zeros(n)),
+                            input_root=np.zeros((n, 0)), gain=np.zeros((m, n)), rank=0)
+    # The admissible part lies in range(Sigma) to the tolerance: the ordinary construction.
+    inner = _effort_in_range(B @ admissible, whiten, sigma_root, input_error)
+    pinv_root = admissible @ inner.pinv_root
+    return EffortFactor(weight=_symmetric_part(weight), weight_root=whitened,
+                        pinv=_symmetric_part(pinv_root @ pinv_root.T), pinv_root=pinv_root,
+                        gram_weight=inner.gram_weight, root=inner.root,
+                        input_root=inner.input_root, gain=admissible @ inner.gain,
+                        rank=inner.rank)
+
+
+def range_refusal(rank, n, outside, tolerance):
+    """Return why a singular Sigma whose range does not hold range(B) is refused without R."""
+    return (f'is only positive semidefinite (rank {rank} of {n}) and range(B) is not inside '
+            f'range(Sigma): B has a part {outside:.3g} (relative to |B|) outside it, above the '
+            f'rounding tolerance {tolerance:.2g}; that input would move the state where no '
+            'noise acts, so B^T Sigma^+ B would price it at zero while its divergence is '
+            'infinite; give an explicit effort weight system.R, or make Sigma positive '
+            'definite')
 
 
 def effort_factor(B, Sigma, R=None, field='system.Sigma', sigma_root=None, input_error=0.0):
@@ -141,13 +328,16 @@ def effort_factor(B, Sigma, R=None, field='system.Sigma', sigma_root=None, input
     B : ndarray, shape (n, m)
         Input matrix (its rank is the rank of M).
     Sigma : ndarray, shape (n, n)
-        SPD noise covariance rate (its Cholesky factor may be given as ``sigma_root``).
+        PSD noise covariance rate (its factor may be given as ``sigma_root``).  When it
+        is singular, range(B) must lie in range(Sigma) (:func:`range_excess`); then
+        ``L^-1`` below is the pseudo-inverse ``F^+`` of its factor.
     R : ndarray, shape (m, m), optional
         SPD effort weight replacing M.
     field : str
         Field named when Sigma cannot be factored.
     sigma_root : Factor, optional
-        Lower-triangular factor of Sigma with its row errors.
+        Factor of Sigma with its row errors (lower triangular when Sigma is positive
+        definite, :func:`noise_factor`).
     input_error : float
         Bound of the error of each row of B (0 for a given B; the rounding of a
         computed ``B_d``): range(B) is then known only to ``input_error / sigma_r(B)``.
@@ -160,8 +350,20 @@ def effort_factor(B, Sigma, R=None, field='system.Sigma', sigma_root=None, input
         sigma_root = noise_factor(Sigma, field)
     lower = sigma_root.root
     n, m = B.shape
+    whiten = _whitening(sigma_root)
+    if not resolved_triangle(lower):
+        admissible = _admissible_inputs(sigma_root, B, field, input_error)
+        if admissible is not None:
+            return _restricted_effort(B, admissible, whiten, sigma_root, input_error)
+    return _effort_in_range(B, whiten, sigma_root, input_error)
+
+
+def _effort_in_range(B, whiten, sigma_root, input_error):
+    """Return the :class:`EffortFactor` of ``M = B^T Sigma^+ B``, range(B) in range(Sigma)."""
+    lower = sigma_root.root
+    n, m = B.shape
     with np.errstate(over='ignore', invalid='ignore', divide='ignore'):
-        whitened = scipy.linalg.solve_triangular(lower, B, lower=True)
+        whitened = whiten(B)
         weight = whitened.T @ whitened
     if not (np.isfinite(whitened).all() and np.isfinite(weight).all()):
         raise NumericalLimitError('system.B', 'the effort weight B^T Sigma^-1 B overflows '
@@ -175,7 +377,7 @@ def effort_factor(B, Sigma, R=None, field='system.Sigma', sigma_root=None, input
                             root=Factor(np.zeros((n, 0)), np.zeros(n)),
                             input_root=np.zeros((n, 0)), gain=np.zeros((m, n)),
                             rank=0)
-    basis = scipy.linalg.solve_triangular(lower, left[:, :rank], lower=True)
+    basis = whiten(left[:, :rank])
     _, upper = np.linalg.qr(basis)
     with np.errstate(over='ignore', divide='ignore', invalid='ignore'):
         projected = scipy.linalg.solve_triangular(upper, left[:, :rank].T, trans='T').T
@@ -183,7 +385,7 @@ def effort_factor(B, Sigma, R=None, field='system.Sigma', sigma_root=None, input
             upper, (right_t[:rank].T / singular[:rank]).T, trans='T').T
         pinv = factor @ factor.T
         gain = factor @ projected.T
-    if rank == n:
+    if rank == n and resolved_triangle(lower):
         # range(B) is everything: B M^+ B^T = Sigma, with Sigma's own factor.
         root = sigma_root
     else:

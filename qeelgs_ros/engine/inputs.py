@@ -13,12 +13,12 @@ import numpy as np
 from .errors import ModelError
 
 __all__ = ['as_count', 'as_matrix', 'as_scalar', 'as_vector', 'direction', 'is_empty',
-           'numbers', 'positive_definite', 'positive_semidefinite', 'probability', 'PSD_RTOL',
-           'symmetric', 'SYMMETRY_RTOL']
+           'noise_covariance', 'numbers', 'positive_definite', 'positive_semidefinite',
+           'probability', 'PSD_RTOL', 'symmetric', 'SYMMETRY_RTOL']
 
 #: Relative tolerance for the symmetry of Sigma, R and P0.
 SYMMETRY_RTOL = 1e-10
-#: Relative eigenvalue tolerance below which P0 counts as PSD (-tol * ||P0||).
+#: Relative eigenvalue tolerance below which P0 and Sigma count as PSD (-tol * ||X||).
 PSD_RTOL = 1e-12
 
 
@@ -157,6 +157,28 @@ def positive_definite(field, matrix):
         smallest = float(np.linalg.eigvalsh(matrix)[0])
         raise ModelError(
             field, f'must be positive definite (smallest eigenvalue {smallest:.3g})') from None
+    return matrix
+
+
+def noise_covariance(field, matrix):
+    """
+    Check that a symmetric noise covariance is positive definite or semidefinite.
+
+    Cholesky first (the common, positive definite case costs nothing more); otherwise
+    the smallest eigenvalue must be at least ``-PSD_RTOL`` times the largest, as for P0.
+    Whether a semidefinite Sigma suits the plant's B is decided with the model
+    (``Model.create``).
+    """
+    matrix = symmetric(field, matrix)
+    try:
+        np.linalg.cholesky(matrix)
+        return matrix
+    except np.linalg.LinAlgError:
+        pass
+    eigenvalues = np.linalg.eigvalsh(matrix)
+    if eigenvalues[0] < -PSD_RTOL * max(abs(eigenvalues[-1]), np.finfo(float).tiny):
+        raise ModelError(field, 'must be positive definite or semidefinite (smallest '
+                         f'eigenvalue {eigenvalues[0]:.3g})')
     return matrix
 
 

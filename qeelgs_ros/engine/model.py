@@ -5,8 +5,9 @@ The plant is the Ito SDE on ``[0, T]``
 
     dX = A X dt + B u dt + Sigma^{1/2} dW,    X_0 ~ N(x0, P0),
 
-with the effort ``E(u) = 1/2 int u^T M u dt`` where ``M = B^T Sigma^{-1} B``
-(or a user-given SPD weight ``R``), and the terminal halfspace event
+with the effort ``E(u) = 1/2 int u^T M u dt`` where ``M = B^T Sigma^+ B``
+(or a user-given SPD weight ``R``; Sigma may be singular, :func:`check_noise`), and
+the terminal halfspace event
 ``{w^T X_T >= threshold}``.
 
 :meth:`Model.create` checks every field with the coercions of
@@ -20,13 +21,15 @@ from typing import Optional
 
 import numpy as np
 
+from .control import noise_factor, range_excess, range_refusal, resolved_triangle
 from .errors import ModelError
 # Re-exported: callers import the coercions from this module too.
 from .inputs import (as_count, as_matrix, as_scalar, as_vector, direction,  # noqa: F401
-                     is_empty, numbers, positive_definite, positive_semidefinite, probability,
-                     PSD_RTOL, symmetric, SYMMETRY_RTOL)
+                     is_empty, noise_covariance, numbers, positive_definite,
+                     positive_semidefinite, probability, PSD_RTOL, symmetric, SYMMETRY_RTOL)
 
-__all__ = ['MAX_STATE_DIM', 'MAX_STEPS', 'Model', 'ModelError', 'request_direction',
+__all__ = ['check_noise', 'MAX_STATE_DIM', 'MAX_STEPS', 'Model', 'ModelError',
+           'request_direction',
            'request_horizon', 'request_sample_time', 'STEP_RTOL', 'steps_for']
 
 #: Relative tolerance with which ``horizon / sample_time`` must be an integer.
@@ -61,6 +64,26 @@ def steps_for(horizon, sample_time, field='sample_time'):
     return steps
 
 
+def check_noise(Sigma, B, R=None):
+    """
+    Check that a PSD Sigma defines the energy: raise ModelError on ``system.Sigma`` if not.
+
+    A positive definite Sigma always does.  A singular one does with an explicit
+    effort weight R, and without R when range(B) lies in range(Sigma): then
+    ``M = B^T Sigma^+ B`` and the energy is still the divergence of the path laws.
+    Otherwise some input moves the state where no noise acts; ``B^T Sigma^+ B``
+    would price that motion at zero while its divergence is infinite, and the
+    refusal says so (:func:`~qeelgs_ros.engine.control.range_excess` decides, with its
+    rounding tolerance).  A zero Sigma is refused with or without R.
+    """
+    factor = noise_factor(Sigma)
+    if R is None and not resolved_triangle(factor.root):
+        outside, tolerance = range_excess(factor, B)
+        if outside > tolerance:
+            raise ModelError('system.Sigma', range_refusal(factor.root.shape[1], Sigma.shape[0],
+                                                           outside, tolerance))
+
+
 @dataclass(frozen=True, eq=False)
 class Model:
     """
@@ -75,9 +98,10 @@ class Model:
     B : ndarray, shape (n, m)
         Input matrix.
     Sigma : ndarray, shape (n, n)
-        Diffusion covariance rate, SPD [x^2/s].
+        Diffusion covariance rate, PSD [x^2/s]; when singular and ``R`` is None,
+        range(B) lies in range(Sigma) (:func:`check_noise`).
     R : ndarray, shape (m, m) or None
-        Effort weight replacing ``M = B^T Sigma^-1 B`` when given (SPD).
+        Effort weight replacing ``M = B^T Sigma^+ B`` when given (SPD).
     horizon : float
         Terminal time T > 0 [s].
     w : ndarray, shape (n,)
@@ -146,11 +170,12 @@ class Model:
                                  f'expected n*m numbers with n = {n}, got {B_flat.size}')
             m = B_flat.size // n
         B = as_matrix('system.B', B, n, m)
-        Sigma = positive_definite('system.Sigma', as_matrix('system.Sigma', Sigma, n, n))
+        Sigma = noise_covariance('system.Sigma', as_matrix('system.Sigma', Sigma, n, n))
         if not is_empty(R):
             R = positive_definite('system.R', as_matrix('system.R', R, m, m))
         else:
             R = None
+        check_noise(Sigma, B, R)
         horizon = as_scalar('horizon', horizon, positive=True, allow_zero=False)
         w = direction('event.w', w, n)
         threshold = as_scalar('event.threshold', threshold)

@@ -6,7 +6,8 @@ from typing import List, Optional
 
 import numpy as np
 
-__all__ = ['DirectionStatistics', 'EnergyResult', 'json_safe', 'PlanResult',
+__all__ = ['DeterministicOutcome', 'DirectionStatistics', 'EnergyResult', 'json_safe',
+           'PlanResult',
            'ProbabilityResult', 'Record', 'SnrResult']
 
 
@@ -176,3 +177,58 @@ class PlanResult(Record):
     w: List[float]
     threshold: float
     rel_error_estimate: Optional[float] = None
+
+
+@dataclass(frozen=True)
+class DeterministicOutcome(Record):
+    """
+    The answer about a direction w whose terminal value ``w^T X_T`` has no variance.
+
+    When ``w^T (V_T + Psi P0 Psi^T) w = 0`` (the noise never reaches w and the
+    initial state adds no spread) ``w^T X_T`` equals its mean: under zero input
+    the event ``{w^T X_T >= threshold}`` holds with ``probability`` exactly 1 or 0
+    (1 when the mean meets the threshold exactly: the event is a closed
+    halfspace).  No open-loop input gives a probability strictly between 0 and 1;
+    an input only shifts the value, deterministically.
+
+    Attributes
+    ----------
+    probability : float
+        1.0 or 0.0, the event's probability under zero input.
+    mean : float
+        ``w^T e^{AT} x0``, the value of ``w^T X_T`` under zero input.
+    threshold : float
+        The event level a.
+    margin : float
+        ``mean - threshold``; ``margin_error`` bounds its rounding.
+    std_bound : float
+        Bound of the standard deviation of ``w^T X_T`` (0 when exactly deterministic;
+        the size of what rounding leaves otherwise).
+    w_wc_w : float
+        ``w^T W_c w``: 0 when no input moves ``w^T X_T`` either.
+    reachable : bool
+        Whether ``w^T W_c w`` is resolved from zero.
+    shift : float
+        The shift that turns the outcome over: ``-margin`` (the least shift making the
+        event certain when it fails; with an event that holds, any shift below it
+        makes the event fail).
+    energy : float
+        ``shift^2 / (2 w^T W_c w)``, the energy of that shift (inf when not reachable).
+    horizon : float
+    reason : str
+        All of the above in words.
+
+    """
+
+    probability: float
+    mean: float
+    threshold: float
+    margin: float
+    margin_error: float
+    std_bound: float
+    w_wc_w: float
+    reachable: bool
+    shift: float
+    energy: float
+    horizon: float
+    reason: str = ''

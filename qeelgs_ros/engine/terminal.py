@@ -17,8 +17,10 @@ import numpy as np
 
 from .cache import HorizonGramians
 from .errors import ModelError, NumericalLimitError
+from .results import DeterministicOutcome
 
-__all__ = ['ACCURACY_RTOL', 'SampledRatio', 'Terminal', 'terminal_statistics', 'unit_vector']
+__all__ = ['ACCURACY_RTOL', 'deterministic_outcome', 'DeterministicTerminalError',
+           'SampledRatio', 'Terminal', 'terminal_statistics', 'unit_vector']
 
 _EPS = float(np.finfo(float).eps)
 #: Largest estimated relative error of a figure that is given.
@@ -152,6 +154,9 @@ def terminal_statistics(model, grams, w, horizon):
     ------
     NumericalLimitError
         When ``w^T V w`` is not resolved to :data:`ACCURACY_RTOL`, or a term overflows.
+    DeterministicTerminalError
+        When ``w^T V w`` is zero (not resolved from zero): ``w^T X_T`` is deterministic
+        and the answer is a :class:`~qeelgs_ros.engine.results.DeterministicOutcome`.
 
     """
     unit, norm = unit_vector(w)
@@ -164,12 +169,6 @@ def terminal_statistics(model, grams, w, horizon):
                                       '(growing modes of A); shorten the horizon')
         raise NumericalLimitError('system.Sigma', f'w^T V_T w overflows on [0, {horizon!r}] '
                                   '(Sigma or B M^+ B^T is too large)')
-    if variance_error > ACCURACY_RTOL:
-        raise NumericalLimitError(
-            'w', f'the terminal variance of this direction, u^T V_T u = {variance:.3g} for '
-            f'u = w / |w|, cannot be resolved on [0, {horizon!r}]: estimated relative error '
-            f'{min(variance_error, 1e300):.2g} exceeds {ACCURACY_RTOL:g} (growing modes of A '
-            'swamp this direction); shorten the horizon or choose another w', variance_error)
     transition = grams.transition
     n = unit.size
     costate = transition.T @ unit
@@ -186,10 +185,23 @@ def terminal_statistics(model, grams, w, horizon):
                                       f'e^(A^T T) overflows on [0, {horizon!r}]')
         if extra > 0.0:
             extra_error = (n * _EPS * scale + 2.0 * float(np.linalg.norm(spread)) * reach) / extra
-    total = variance + extra
-    total_error = (variance * variance_error + extra * extra_error) / total
-    ratio_error = _ratio_error(grams, unit, variance, controllability, variance_error,
-                               controllability_error) + extra * extra_error / total
+    if variance_error <= ACCURACY_RTOL:
+        total = variance + extra
+        total_error = (variance * variance_error + extra * extra_error) / total
+        ratio_error = _ratio_error(grams, unit, variance, controllability, variance_error,
+                                   controllability_error) + extra * extra_error / total
+    else:
+        # u^T V_T u is not resolved: what P0 adds may still resolve the total, else it is
+        # refused or (not resolved from zero) the terminal value is deterministic.
+        bound = _form_bound(grams.V_factor, unit) + (extra * extra_error if extra > 0.0 else
+                                                     n * _EPS * _P0_scale(model, costate))
+        total = variance + extra
+        total_error = bound / total if total > 0.0 else math.inf
+        if total_error > ACCURACY_RTOL:
+            _refuse_unresolved_variance(model, grams, unit, norm, horizon, costate, spread,
+                                        variance, variance_error, total, bound, extra,
+                                        controllability, controllability_error)
+        ratio_error = controllability_error + total_error
     with np.errstate(over='ignore', invalid='ignore'):
         mean = float(costate @ model.x0)
         mean_error = float(spread @ np.abs(model.x0))
@@ -208,6 +220,133 @@ def terminal_statistics(model, grams, w, horizon):
                     controllability=controllability,
                     controllability_error=controllability_error, ratio_error=ratio_error,
                     z0=z0, z0_error=z0_error)
+
+
+class DeterministicTerminalError(ModelError):
+    """
+    The direction's terminal value ``w^T X_T`` has no variance: no Gaussian answer exists.
+
+    Every query about such a direction (the ratio ``R_T^2``, the equality, the
+    inverse, the plans) would divide by ``w^T V w = 0``; it is refused with this
+    error, whose :attr:`outcome` holds what is true instead and whose reason says it.
+
+    Attributes
+    ----------
+    outcome : DeterministicOutcome
+
+    """
+
+    def __init__(self, outcome):
+        super().__init__('w', outcome.reason)
+        self.outcome = outcome
+
+
+#: Standard deviations by which the mean must clear the threshold for a probability that
+#: is 0 or 1 in every digit of a double (``Phi(-40)`` is below the smallest double).
+DETERMINISTIC_MARGIN = 40.0
+
+
+def _P0_scale(model, costate):
+    """``|c|^T |P0| |c|``: the size of the rounding of the P0 term (0 without P0)."""
+    if model.P0 is None:
+        return 0.0
+    return float(np.abs(costate) @ np.abs(model.P0) @ np.abs(costate))
+
+
+def _form_bound(factor, unit):
+    """
+    Return an absolute bound of ``u^T G u`` beyond its computed value.
+
+    With ``y = root^T u`` and the row errors' ``d = sum_i |u_i| (e_i + eps |root_i|)``,
+    the form is off by at most ``2 |y| d + d^2`` (:meth:`Factor.form`, in absolute terms).
+    """
+    root = factor.root
+    y = root.T @ unit
+    length = math.sqrt(float(y @ y))
+    rows = np.sqrt(np.einsum('ij,ij->i', root, root)) if root.size else np.zeros(unit.size)
+    weights = np.abs(unit)
+    deviation = float(weights @ factor.row_error) + _EPS * float(weights @ rows)
+    return 2.0 * length * deviation + deviation * deviation
+
+
+def _refuse_unresolved_variance(model, grams, unit, norm, horizon, costate, spread, variance,
+                                variance_error, total, bound, extra, controllability,
+                                controllability_error):
+    """Raise for a terminal variance that is not resolved: refused, or deterministic."""
+    # Resolved from zero (the unreachable rule of W_c: an estimate below 1), yet not to
+    # ACCURACY_RTOL: refused with the estimate.
+    resolved = variance_error < 1.0 if extra <= 0.0 else total > bound
+    if resolved:
+        what = (f'u^T V_T u = {variance:.3g}' if extra <= 0.0 else
+                f'u^T (V_T + Psi P0 Psi^T) u = {total:.3g}')
+        estimate = variance_error if extra <= 0.0 else bound / total
+        raise NumericalLimitError(
+            'w', f'the terminal variance of this direction, {what} for u = w / |w|, cannot '
+            f'be resolved on [0, {horizon!r}]: estimated relative error '
+            f'{min(estimate, 1e300):.2g} exceeds {ACCURACY_RTOL:g} (growing modes of A '
+            'swamp this direction); shorten the horizon or choose another w', estimate)
+    outcome = deterministic_outcome(model, grams, unit, norm, horizon, costate, spread,
+                                    math.sqrt(total + bound), controllability,
+                                    controllability_error)
+    raise DeterministicTerminalError(outcome)
+
+
+def deterministic_outcome(model, grams, unit, norm, horizon, costate, spread, std_bound,
+                          controllability, controllability_error):
+    """
+    Return the :class:`DeterministicOutcome` of a direction without terminal variance.
+
+    Raises
+    ------
+    NumericalLimitError
+        When the mean is so close to the threshold (within its rounding and
+        :data:`DETERMINISTIC_MARGIN` times ``std_bound``) that which side it lies on
+        is not resolved.
+
+    """
+    mean = float(costate @ model.x0)
+    level = model.threshold / norm
+    margin = mean - level
+    margin_error = float(spread @ np.abs(model.x0)) + _EPS * (abs(mean) + abs(level))
+    width = margin_error + DETERMINISTIC_MARGIN * std_bound
+    exact = margin == 0.0 and width == 0.0
+    if not (exact or abs(margin) > width):
+        raise NumericalLimitError(
+            'w', f'w^T X_T is deterministic up to rounding on [0, {horizon!r}] (standard '
+            f'deviation at most {norm * std_bound:.3g}), and its mean '
+            f'{norm * mean:.17g} lies within {norm * width:.3g} of event.threshold '
+            f'{model.threshold!r}: whether the event holds is not resolved',
+            math.inf)
+    holds = margin >= 0.0
+    reachable = controllability_error <= ACCURACY_RTOL
+    w_wc_w = norm * norm * controllability if reachable else 0.0
+    shift = -norm * margin
+    energy = (0.5 * (shift / math.sqrt(w_wc_w)) ** 2 if reachable else math.inf)
+    noise = ('the noise never reaches this direction' if std_bound == 0.0 else
+             f'the noise does not reach this direction beyond rounding (standard deviation at '
+             f'most {norm * std_bound:.3g})')
+    state = ('' if model.P0 is None else ' and the initial covariance P0 adds none')
+    outcome = 'holds' if holds else 'fails'
+    where = ('meets event.threshold exactly (the event is the closed halfspace)' if margin == 0
+             else f'{"exceeds" if holds else "is below"} event.threshold {model.threshold!r}')
+    reason = (f'w^T X_T is deterministic on [0, {horizon!r}]: {noise}{state} '
+              f'(w^T V_T w = 0), so w^T X_T equals its mean {norm * mean:.17g}, which '
+              f'{where}; under zero input the event {outcome} with probability exactly '
+              f'{1.0 if holds else 0.0:g}, and no open-loop input gives a probability strictly '
+              'between 0 and 1 (an input only shifts w^T X_T, deterministically)')
+    if not reachable:
+        reason += '; no input moves w^T X_T either (w^T W_c w is not resolved from zero)'
+    elif holds:
+        reason += (f'; any shift below {shift:.17g} makes the event fail, at an energy above '
+                   f'{energy:.17g}')
+    else:
+        reason += (f'; the shift {shift:.17g} makes the event certain, at the energy '
+                   f'{energy:.17g} = shift^2 / (2 w^T W_c w)')
+    return DeterministicOutcome(probability=1.0 if holds else 0.0, mean=norm * mean,
+                                threshold=model.threshold, margin=norm * margin,
+                                margin_error=norm * margin_error, std_bound=norm * std_bound,
+                                w_wc_w=w_wc_w, reachable=reachable, shift=shift,
+                                energy=energy, horizon=horizon, reason=reason)
 
 
 def _ratio_error(grams, unit, variance, controllability, variance_error,
