@@ -320,7 +320,7 @@ def deterministic_outcome(model, grams, unit, norm, horizon, costate, spread, st
     holds = margin >= 0.0
     reachable = controllability_error <= ACCURACY_RTOL
     w_wc_w = norm * norm * controllability if reachable else 0.0
-    shift = -norm * margin
+    shift = 0.0 - norm * margin  # 0.0, never -0.0, when the threshold is met exactly
     energy = (0.5 * (shift / math.sqrt(w_wc_w)) ** 2 if reachable else math.inf)
     noise = ('the noise never reaches this direction' if std_bound == 0.0 else
              f'the noise does not reach this direction beyond rounding (standard deviation at '

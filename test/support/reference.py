@@ -725,3 +725,68 @@ def h_transform_multiplier(kappa, p1, q1, p0, q0, remaining, z):
     h, dh = _h_parts(mp.mpf(p1), mp.mpf(q1), mp.mpf(p0), mp.mpf(q0), mp.mpf(remaining),
                      mp.mpf(z))
     return mp.mpf(kappa) * dh / h
+
+
+# -- positive semidefinite noise -------------------------------------------------------------
+#
+# Appended for a singular Sigma.  ``Sigma^+`` comes from ``mp.eigsy`` at 50 digits with the
+# rank cut of :func:`pinv_psd` (exact zeros of the data come out near 1e-50), independent of
+# the engine's correlation-matrix factor and its pseudo-inverse of the factor.
+
+
+@precise
+def effort_semidefinite(B, Sigma, rtol=PINV_RTOL):
+    """Return ``(M, M^+, B M^+ B^T, rank)`` for ``M = B^T Sigma^+ B`` (Sigma PSD)."""
+    sigma_pinv, _ = pinv_psd(Sigma, rtol)
+    weight = symmetrize(B.T * sigma_pinv * B)
+    pinv, rank = pinv_psd(weight)
+    return weight, pinv, symmetrize(B * pinv * B.T), rank
+
+
+@precise
+def range_defect(B, Sigma, rtol=PINV_RTOL):
+    """Return ``|(I - Sigma Sigma^+) B|_F / |B|_F``: how far range(B) leaves range(Sigma)."""
+    b, sigma = as_mp_matrix(B), as_mp_matrix(Sigma)
+    sigma_pinv, _ = pinv_psd(sigma, rtol)
+    outside = b - sigma * sigma_pinv * b
+    return frobenius(outside) / frobenius(b)
+
+
+@precise
+def controllability_form(A, B, R, horizon, w):
+    """Return ``w^T W_c w`` with ``W_c = int_0^T e^{As} B R^-1 B^T e^{A^T s} ds`` (R given)."""
+    b, weight = as_mp_matrix(B), as_mp_matrix(R)
+    Q = symmetrize(b * mp.inverse(weight) * b.T)
+    return quadratic(to_mp_vector(w), gramian(as_mp_matrix(A), Q, horizon))
+
+
+class SemidefiniteReference(Reference):
+    """
+    :class:`Reference` for a positive semidefinite Sigma.
+
+    Without R the effort is ``M = B^T Sigma^+ B`` (:func:`effort_semidefinite`); with R,
+    R.  The noise Gramian, the terminal variance and the mean are the parent's (they
+    need no inverse).  The sampled chain's ``M_d = B_d^T Sigma_d^-1 B_d`` is the
+    parent's too: ``Sigma_d`` is positive definite whenever A spreads the noise to every
+    state, which the plants of these references do.  The direction must have a
+    terminal variance (``v > 0``).
+    """
+
+    def __init__(self, A, B, Sigma, horizon, w, R=None, sample_time=None, steps=None,
+                 **initial):
+        # The parent with R standing in for the effort (no inverse of Sigma is formed),
+        # then the effort of Sigma^+ in its place.
+        inputs = len(_rows(B)[0])
+        stand_in = R if R is not None else [[1.0 if i == j else 0.0 for j in range(inputs)]
+                                            for i in range(inputs)]
+        super().__init__(A, B, Sigma, horizon, w, R=stand_in, **initial)
+        with mp.workdps(DPS):
+            if R is None:
+                self.R = None
+                self.weight, self.weight_pinv, self.Q, self.rank = effort_semidefinite(
+                    self.B, self.Sigma)
+                self.W = gramian(self.A, self.Q, self.horizon)
+                self.w_wc_w = quadratic(self.w, self.W)
+                self.r2 = self.w_wc_w / self.v
+            if sample_time is not None:
+                self._sample(mp.mpf(float(sample_time)), steps)
