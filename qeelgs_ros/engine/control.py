@@ -111,7 +111,7 @@ def noise_factor(Sigma, field='system.Sigma'):
         raise NumericalLimitError(field, 'overflows: its Cholesky factor exceeds the '
                                   'floating-point range')
     if lower is not None and resolved_triangle(lower):
-        return Factor(lower, _cholesky_row_error(lower))
+        return Factor(lower, Sigma.shape[0] * _EPS * _row_norms(lower))
     with np.errstate(over='ignore', invalid='ignore'):
         factor = _correlation_factor(Sigma)
     if not factor.root.size:
@@ -120,24 +120,6 @@ def noise_factor(Sigma, field='system.Sigma'):
     if not (np.isfinite(factor.root).all() and np.isfinite(factor.row_error).all()):
         raise NumericalLimitError(field, 'overflows: its factor exceeds the floating-point range')
     return factor
-
-
-def _cholesky_row_error(lower):
-    """
-    Return bounds of the row errors of a Cholesky factor: ``n eps |L_i| / sqrt(p_i)``.
-
-    ``p_i = min_{j <= i} L_jj^2 / |L_j|^2`` is the smallest relative pivot up to row i:
-    a pivot formed with cancellation, ``L_jj^2 = Sigma_jj - sum_k L_jk^2``, carries the
-    rounding of ``Sigma_jj``, so ``L_jj`` is off by ``n eps |L_j| / sqrt(p_j)`` and the
-    rows below divide by it.  A form in the direction of a small eigenvalue of the
-    correlation matrix is then off by ``n eps / p`` relative, which this bound covers;
-    for a diagonal Sigma (``p = 1``) it is the plain ``n eps |L_i|``.
-    """
-    rows = _row_norms(lower)
-    with np.errstate(divide='ignore', invalid='ignore'):
-        pivots = np.where(rows > 0.0, np.diag(lower) ** 2 / rows ** 2, 1.0)
-    smallest = np.minimum.accumulate(np.minimum(pivots, 1.0))
-    return lower.shape[0] * _EPS * rows / np.sqrt(smallest)
 
 
 def resolved_triangle(lower):
