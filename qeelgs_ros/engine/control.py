@@ -10,6 +10,7 @@ Here ``g_k = (A_d^T)^{N-1-k} w`` and lambda fixes the terminal mean shift.
 """
 
 from dataclasses import dataclass
+import functools
 import math
 
 import numpy as np
@@ -20,8 +21,8 @@ from .gramians import Factor
 from .inputs import numbers
 
 __all__ = ['adjoint_sequence', 'ContinuousControl', 'effort_factor', 'EffortFactor',
-           'input_rank', 'M_RANK_RTOL', 'noise_factor', 'NOISE_RANK_RTOL', 'quadratic_sum',
-           'range_excess', 'resolved_triangle', 'zoh_sequence']
+           'input_rank', 'M_RANK_RTOL', 'noise_cut', 'noise_factor', 'NOISE_RANK_RTOL',
+           'quadratic_sum', 'range_excess', 'resolved_triangle', 'zoh_sequence']
 
 #: Relative eigenvalue threshold of the noise: a direction of Sigma's correlation matrix
 #: (or a Cholesky pivot, relative to its diagonal entry) counts when it exceeds
@@ -113,7 +114,7 @@ def noise_factor(Sigma, field='system.Sigma'):
     if lower is not None and resolved_triangle(lower):
         return Factor(lower, Sigma.shape[0] * _EPS * _row_norms(lower))
     with np.errstate(over='ignore', invalid='ignore'):
-        factor = _correlation_factor(Sigma)
+        factor, _ = _correlation_factor(Sigma)
     if not factor.root.size:
         raise ModelError(field, 'is zero: without noise every event has probability 0 or 1; '
                          'it must be positive definite or a nonzero positive semidefinite matrix')
@@ -142,28 +143,27 @@ def resolved_triangle(lower):
 
 def _correlation_factor(Sigma):
     """
-    Return the rank-revealing :class:`Factor` of a PSD Sigma that is not positive definite.
+    Return the rank-revealing :class:`Factor` of a PSD Sigma and the level it cut.
 
     With ``D = diag(Sigma)`` and the correlation matrix ``C = D^-1/2 Sigma D^-1/2`` of
     the coordinates with ``D_i > 0`` (the others carry no noise: their rows are zero),
     ``C = V diag(lambda) V^T`` and the eigenvalues above ``k eps lambda_max`` (k
     coordinates, the rule of ``numpy.linalg.matrix_rank``) are kept:
-    ``F = D^1/2 V_r diag(lambda_r)^1/2``.  Deciding on C, not on Sigma, makes the rank
-    independent of the units of each coordinate: only cancellation counts, never a
-    small noise level.  The row error is ``k eps (|F_i| + lambda_max / sqrt(lambda_r))``
-    scaled by ``D_i^1/2`` (an eigenvector is known to ``eps lambda_max / gap``), and
-    ``sqrt(k eps lambda_max D_i)`` more when eigenvalues were cut (what they may carry).
+    ``F = D^1/2 V_r diag(lambda_r)^1/2``, shape (n, r).  Deciding on C, not on Sigma,
+    makes the rank independent of the units of each coordinate: only cancellation
+    counts, never a small noise level.  The row error is ``k eps (|F_i| + lambda_max /
+    sqrt(lambda_r))`` scaled by ``D_i^1/2`` (an eigenvector is known to
+    ``eps lambda_max / gap``).  The level is 0 when nothing was cut, else
+    ``k eps lambda_max max(D)``: the dropped part of Sigma lies below it times I.
     """
     n = Sigma.shape[0]
     diagonal = np.diag(Sigma)
     noisy = np.flatnonzero(diagonal > 0.0)
-    root = np.zeros((n, 0))
     error = np.zeros(n)
     if not noisy.size:
-        return Factor(root, error)
+        return Factor(np.zeros((n, 0)), error), 0.0
     scale = np.sqrt(diagonal[noisy])
-    with np.errstate(over='ignore', invalid='ignore'):
-        correlation = Sigma[np.ix_(noisy, noisy)] / scale[:, None] / scale[None, :]
+    correlation = Sigma[np.ix_(noisy, noisy)] / scale[:, None] / scale[None, :]
     values, vectors = np.linalg.eigh(_symmetric_part(correlation))
     count = noisy.size
     cut = count * NOISE_RANK_RTOL * float(values[-1])
@@ -171,12 +171,36 @@ def _correlation_factor(Sigma):
     scaled = vectors[:, keep] * np.sqrt(values[keep])
     scaled_error = count * _EPS * (_row_norms(scaled) + float(values[-1]) / math.sqrt(
         float(values[keep][0])))
-    if not keep.all():
-        scaled_error = np.hypot(scaled_error, math.sqrt(cut))
     root = np.zeros((n, scaled.shape[1]))
     root[noisy] = scale[:, None] * scaled
     error[noisy] = scale * scaled_error
-    return Factor(root, error)
+    level = 0.0 if keep.all() else cut * float(diagonal[noisy].max())
+    return Factor(root, error), level
+
+
+def noise_cut(Sigma):
+    """
+    Return the level below which :func:`noise_factor` dropped part of Sigma (0: nothing).
+
+    The dropped part ``S`` (eigenvalues of the correlation matrix decided to be
+    rounding) satisfies ``0 <= S <= level I``; a terminal variance close to it is not
+    resolved.  Memoized per Sigma (the queries ask it again and again).
+    """
+    Sigma = np.ascontiguousarray(Sigma, dtype=float)
+    return _noise_cut(Sigma.tobytes(), Sigma.shape[0])
+
+
+@functools.lru_cache(maxsize=8)
+def _noise_cut(data, n):
+    Sigma = np.frombuffer(data, dtype=float).reshape(n, n)
+    try:
+        lower = np.linalg.cholesky(Sigma)
+        if resolved_triangle(lower):
+            return 0.0
+    except np.linalg.LinAlgError:
+        pass
+    with np.errstate(over='ignore', invalid='ignore'):
+        return _correlation_factor(Sigma)[1]
 
 
 def range_excess(sigma_root, B, input_error=0.0):

@@ -16,6 +16,7 @@ from typing import Optional
 import numpy as np
 
 from .cache import HorizonGramians
+from .control import noise_cut
 from .errors import ModelError, NumericalLimitError
 from .results import DeterministicOutcome
 
@@ -185,21 +186,28 @@ def terminal_statistics(model, grams, w, horizon):
                                       f'e^(A^T T) overflows on [0, {horizon!r}]')
         if extra > 0.0:
             extra_error = (n * _EPS * scale + 2.0 * float(np.linalg.norm(spread)) * reach) / extra
-    if variance_error <= ACCURACY_RTOL:
+    # What the rank decision of a singular Sigma dropped (0 for a positive definite one).
+    cut = _cut_bound(model, horizon)
+    if variance_error <= ACCURACY_RTOL and cut <= ACCURACY_RTOL * variance:
         total = variance + extra
-        total_error = (variance * variance_error + extra * extra_error) / total
+        total_error = (variance * variance_error + extra * extra_error + cut) / total
         ratio_error = _ratio_error(grams, unit, variance, controllability, variance_error,
-                                   controllability_error) + extra * extra_error / total
+                                   controllability_error) + (extra * extra_error + cut) / total
     else:
         # u^T V_T u is not resolved: what P0 adds may still resolve the total, else it is
         # refused or (not resolved from zero) the terminal value is deterministic.
-        bound = _form_bound(grams.V_factor, unit) + (extra * extra_error if extra > 0.0 else
-                                                     n * _EPS * _P0_scale(model, costate))
+        bound = _form_bound(grams.V_factor, unit) + cut + (
+            extra * extra_error if extra > 0.0 else n * _EPS * _P0_scale(model, costate))
         total = variance + extra
         total_error = bound / total if total > 0.0 else math.inf
         if total_error > ACCURACY_RTOL:
-            _refuse_unresolved_variance(model, grams, unit, norm, horizon, costate, spread,
-                                        variance, variance_error, total, bound, extra,
+            if extra <= 0.0 and cut == 0.0:
+                # As for W_c: resolved from zero while the estimate is below 1.
+                resolved, estimate = variance_error < 1.0, variance_error
+            else:
+                resolved, estimate = total > bound, total_error
+            _refuse_unresolved_variance(model, unit, norm, horizon, costate, spread,
+                                        variance, total, bound, resolved, estimate,
                                         controllability, controllability_error)
         ratio_error = controllability_error + total_error
     with np.errstate(over='ignore', invalid='ignore'):
@@ -269,29 +277,44 @@ def _form_bound(factor, unit):
     return 2.0 * length * deviation + deviation * deviation
 
 
-def _refuse_unresolved_variance(model, grams, unit, norm, horizon, costate, spread, variance,
-                                variance_error, total, bound, extra, controllability,
+def _refuse_unresolved_variance(model, unit, norm, horizon, costate, spread, variance, total,
+                                bound, resolved, estimate, controllability,
                                 controllability_error):
     """Raise for a terminal variance that is not resolved: refused, or deterministic."""
-    # Resolved from zero (the unreachable rule of W_c: an estimate below 1), yet not to
-    # ACCURACY_RTOL: refused with the estimate.
-    resolved = variance_error < 1.0 if extra <= 0.0 else total > bound
     if resolved:
-        what = (f'u^T V_T u = {variance:.3g}' if extra <= 0.0 else
+        what = (f'u^T V_T u = {variance:.3g}' if total == variance else
                 f'u^T (V_T + Psi P0 Psi^T) u = {total:.3g}')
-        estimate = variance_error if extra <= 0.0 else bound / total
         raise NumericalLimitError(
             'w', f'the terminal variance of this direction, {what} for u = w / |w|, cannot '
             f'be resolved on [0, {horizon!r}]: estimated relative error '
             f'{min(estimate, 1e300):.2g} exceeds {ACCURACY_RTOL:g} (growing modes of A '
-            'swamp this direction); shorten the horizon or choose another w', estimate)
-    outcome = deterministic_outcome(model, grams, unit, norm, horizon, costate, spread,
+            'swamp this direction, or Sigma is singular nearly along it); shorten the '
+            'horizon or choose another w', estimate)
+    outcome = deterministic_outcome(model, unit, norm, horizon, costate, spread,
                                     math.sqrt(total + bound), controllability,
                                     controllability_error)
     raise DeterministicTerminalError(outcome)
 
 
-def deterministic_outcome(model, grams, unit, norm, horizon, costate, spread, std_bound,
+def _cut_bound(model, horizon):
+    """
+    Return a bound of ``u^T G(S) u`` for the part S of Sigma its rank decision dropped.
+
+    ``0 <= S <= level I`` (:func:`~qeelgs_ros.engine.control.noise_cut`) and
+    ``|e^{A^T s} u| <= e^{mu s}`` with mu the largest eigenvalue of ``(A + A^T) / 2``, so
+    the form is below ``level int_0^T e^{2 mu s} ds``.  0 for a positive definite Sigma.
+    """
+    level = noise_cut(model.Sigma)
+    if level == 0.0:
+        return 0.0
+    mu = float(np.linalg.eigvalsh(0.5 * (model.A + model.A.T))[-1])
+    with np.errstate(over='ignore'):
+        growth = horizon if mu == 0.0 else math.expm1(min(2.0 * mu * horizon, 700.0)) / (
+            2.0 * mu)
+    return level * growth
+
+
+def deterministic_outcome(model, unit, norm, horizon, costate, spread, std_bound,
                           controllability, controllability_error):
     """
     Return the :class:`DeterministicOutcome` of a direction without terminal variance.
