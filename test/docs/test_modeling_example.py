@@ -5,7 +5,8 @@ Each ``console`` block of the page is run through ``qeelgs`` and must print
 exactly what the page shows. The numbers are then recomputed without the
 engine: the parameter file from the physical constants (``Sigma = G q G^T``),
 the Gramians by adaptive quadrature of their integrands, the ZOH Gramian from
-the closed-form integral of ``e^{As} B`` over each step.
+the closed-form integral of ``e^{As} B`` over each step, and ``M = B^T Sigma^+ B``
+from numpy's pseudo-inverse of the singular ``Sigma``.
 """
 
 import json
@@ -26,8 +27,8 @@ from support.paths import ROOT
 DOC = os.path.join(ROOT, 'docs', 'modeling.md')
 PARAMS = os.path.join('config', 'mass_spring_damper.yaml')
 #: The physical constants of the page: mass [kg], damping [N s/m], stiffness [N/m],
-#: force noise intensity [N^2 s], position noise [m^2/s].
-MASS, DAMPING, STIFFNESS, FORCE_NOISE, POSITION_NOISE = 2.0, 1.0, 8.0, 0.5, 1e-6
+#: force noise intensity [N^2 s].
+MASS, DAMPING, STIFFNESS, FORCE_NOISE = 2.0, 1.0, 8.0, 0.5
 W, THRESHOLD, HORIZON, SAMPLE_TIME, P1 = np.array([1.0, 0.0]), 0.2, 2.0, 0.01, 0.9
 
 
@@ -61,11 +62,11 @@ def run(capsys, argv):
 
 
 def physical_model():
-    """Build A, B, Sigma from the constants, not from the parameter file."""
+    """Build A, B, Sigma from the constants, not from the parameter file (noise on x2 only)."""
     A = np.array([[0.0, 1.0], [-STIFFNESS / MASS, -DAMPING / MASS]])
     B = np.array([[0.0], [1.0 / MASS]])
     G = np.array([[0.0], [1.0 / MASS]])
-    Sigma = G @ np.array([[FORCE_NOISE]]) @ G.T + np.diag([POSITION_NOISE, 0.0])
+    Sigma = G @ np.array([[FORCE_NOISE]]) @ G.T
     return A, B, Sigma
 
 
@@ -93,7 +94,8 @@ def zoh_gramian(A, B, weight_inv, T, dt):
 def expected():
     """Compute the page's numbers independently of the engine."""
     A, B, Sigma = physical_model()
-    M = B.T @ np.linalg.inv(Sigma) @ B
+    assert np.linalg.matrix_rank(Sigma) == 1
+    M = B.T @ np.linalg.pinv(Sigma) @ B
     V = gramian(A, Sigma, HORIZON)
     W_c = gramian(A, B @ np.linalg.inv(M) @ B.T, HORIZON)
     v, wc = W @ V @ W, W @ W_c @ W
@@ -129,20 +131,23 @@ def test_the_printed_energy_is_the_independent_one(capsys, expected):
     record = json.loads(run(capsys, ['energy', '--params', PARAMS, '--p1', str(P1), '--json']))
     for key in ('w_v_w', 'w_wc_w', 'r2', 'p0', 'z_gap', 'e_min', 'shift', 'e_min_zoh'):
         assert record[key] == pytest.approx(expected[key], rel=1e-9), key
-    # M = B^T Sigma^-1 B = 1 / q whatever the position noise is (Sigma diagonal).
+    # M = B^T Sigma^+ B = 1 / q: the force enters where the force noise does.
     assert expected['M'][0, 0] == pytest.approx(1.0 / FORCE_NOISE, rel=1e-15)
     # The claims of the page's reading of the output.
     assert round(record['p0'], 4) == 0.0686
     assert round(math.sqrt(record['w_v_w']), 3) == 0.135
     assert round(record['shift'], 3) == 0.372
-    assert 0.0 < record['e_min'] / (record['z_gap'] ** 2 / 2) - 1.0 < 5e-5
+    # B M^+ B^T = Sigma: W_c = V_T, R_T^2 = 1 and E_min = z_gap^2 / 2.
+    assert record['r2'] == pytest.approx(1.0, rel=1e-13)
+    assert record['w_wc_w'] == pytest.approx(record['w_v_w'], rel=1e-13)
+    assert record['e_min'] == pytest.approx(record['z_gap'] ** 2 / 2, rel=1e-13)
     assert 0.0 < record['e_min_zoh'] / record['e_min'] - 1.0 < 5e-5
 
 
 def test_the_zoh_quadrature_tends_to_the_continuous_gramian():
     # Checks the checker: on fine steps the ZOH sum approaches W_c from below, as O(dt^2).
     A, B, Sigma = physical_model()
-    weight_inv = np.linalg.inv(B.T @ np.linalg.inv(Sigma) @ B)
+    weight_inv = np.linalg.inv(B.T @ np.linalg.pinv(Sigma) @ B)
     continuous = W @ gramian(A, B @ weight_inv @ B.T, HORIZON) @ W
     for steps in (200, 2000):
         fine = W @ zoh_gramian(A, B, weight_inv, HORIZON, HORIZON / steps) @ W

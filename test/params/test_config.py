@@ -81,7 +81,8 @@ def test_round_trip_through_parameters():
     assert set(parameters_from_model(model)) == {spec.name for spec in MODEL_PARAMETERS}
 
 
-@pytest.mark.parametrize('name', ['drone_altitude', 'planar_base', 'manipulator_joint_r'])
+@pytest.mark.parametrize('name', ['drone_altitude', 'planar_base', 'manipulator_joint_r',
+                                  'mass_spring_damper'])
 def test_shipped_configs_load(name):
     model = load_model(f'{CONFIG}{name}.yaml')
     result = Solver(model).min_energy(p1=0.95)
@@ -126,3 +127,25 @@ def test_sample_time_must_divide_horizon(tmp_path):
         load_model(write(tmp_path, text))
     assert error.value.field == 'sample_time'
     assert '1.0' in str(error.value) and '0.3' in str(error.value)
+
+
+def test_velocity_noise_file_has_a_singular_sigma_and_its_ratio_is_one():
+    model = load_model(CONFIG + 'mass_spring_damper.yaml')
+    assert np.linalg.matrix_rank(model.Sigma) == 1 and model.R is None
+    # The force enters where the force noise does: B M^+ B^T = Sigma, so R_T^2 = 1.
+    assert math.isclose(Solver(model).snr().r2, 1.0, rel_tol=1e-13)
+
+
+SINGULAR = DRONE.replace('Sigma: [0.25, 0, 0, 0.25]', 'Sigma: [0, 0, 0, 0.25]')
+
+
+def test_singular_sigma_in_a_file_needs_b_in_its_range_or_an_r(tmp_path):
+    # B = e2 (velocity input), noise on the velocity: accepted as it is.
+    assert load_model(write(tmp_path, SINGULAR.format(root='qeelgs'))).R is None
+    position = SINGULAR.format(root='qeelgs').replace('B: [0, 1]', 'B: [1, 0]')
+    with pytest.raises(ModelError) as error:
+        load_model(write(tmp_path, position))
+    assert str(error.value).startswith('system.Sigma: is only positive semidefinite')
+    assert 'system.R' in error.value.reason
+    with_r = position.replace('B: [1, 0]', 'B: [1, 0]\n      R: [2.0]')
+    assert load_model(write(tmp_path, with_r)).R.tolist() == [[2.0]]
