@@ -20,15 +20,20 @@ from .errors import ModelError, NumericalLimitError
 from .gramians import Factor
 from .inputs import numbers
 
-__all__ = ['adjoint_sequence', 'ContinuousControl', 'effort_factor', 'EffortFactor',
-           'input_rank', 'M_RANK_RTOL', 'noise_cut', 'noise_factor', 'NOISE_RANK_RTOL',
-           'quadratic_sum', 'range_excess', 'resolved_triangle', 'zoh_sequence']
+__all__ = ['adjoint_sequence', 'CANCELLATION_FLOOR', 'ContinuousControl', 'effort_factor',
+           'EffortFactor', 'input_rank', 'M_RANK_RTOL', 'noise_cut', 'noise_factor',
+           'NOISE_RANK_RTOL', 'quadratic_sum', 'range_excess', 'resolved_triangle',
+           'zoh_sequence']
 
 #: Relative eigenvalue threshold of the noise: a direction of Sigma's correlation matrix
 #: (or a Cholesky pivot, relative to its diagonal entry) counts when it exceeds
 #: ``k * eps`` times the largest (k coordinates).  Only cancellation makes a rank,
 #: never a small noise level: the rule is the same in any units of the coordinates.
 NOISE_RANK_RTOL = float(np.finfo(float).eps)
+#: Smallest relative Cholesky pivot (times n) above which the factor's row errors cover the
+#: rounding of Sigma in every direction: below, a form along the cancellation is off by
+#: ``n eps / pivot`` relative, and :func:`noise_cut` gives the backward error instead.
+CANCELLATION_FLOOR = 1e-8
 #: Relative singular-value threshold of the input matrix: a direction of range(B) counts
 #: when its singular value exceeds ``max(n, m) * eps * sigma_max(B)`` (the rule of
 #: ``numpy.linalg.matrix_rank``).  Rank is a property of B, never of the noise.
@@ -180,11 +185,15 @@ def _correlation_factor(Sigma):
 
 def noise_cut(Sigma):
     """
-    Return the level below which :func:`noise_factor` dropped part of Sigma (0: nothing).
+    Return a level ``c`` with ``|x^T (Sigma - F F^T) x| <= c |x|^2`` beyond the row errors.
 
-    The dropped part ``S`` (eigenvalues of the correlation matrix decided to be
-    rounding) satisfies ``0 <= S <= level I``; a terminal variance close to it is not
-    resolved.  Memoized per Sigma (the queries ask it again and again).
+    ``F`` is :func:`noise_factor`'s.  For a singular Sigma it is the part the rank
+    decision dropped (eigenvalues of the correlation matrix decided to be rounding):
+    ``0 <= S <= c I``.  For a positive definite Sigma whose Cholesky pivots cancel
+    (smallest relative pivot below :data:`CANCELLATION_FLOOR`) it is the backward error
+    ``(n + 1) n eps max(diag Sigma)`` of the factorization, which the row errors (``n eps
+    |L_i|``) do not cover in the directions of the cancellation; 0 otherwise.  Memoized
+    per Sigma (every query asks it).
     """
     Sigma = np.ascontiguousarray(Sigma, dtype=float)
     return _noise_cut(Sigma.tobytes(), Sigma.shape[0])
@@ -195,10 +204,14 @@ def _noise_cut(data, n):
     Sigma = np.frombuffer(data, dtype=float).reshape(n, n)
     try:
         lower = np.linalg.cholesky(Sigma)
-        if resolved_triangle(lower):
-            return 0.0
     except np.linalg.LinAlgError:
-        pass
+        lower = None
+    if lower is not None and resolved_triangle(lower):
+        rows = _row_norms(lower) ** 2
+        smallest = float(np.min(np.diag(lower) ** 2 / rows))
+        if smallest >= CANCELLATION_FLOOR * n:
+            return 0.0
+        return (n + 1) * n * _EPS * float(np.diag(Sigma).max())
     with np.errstate(over='ignore', invalid='ignore'):
         return _correlation_factor(Sigma)[1]
 
