@@ -33,7 +33,8 @@ MODES = ('zoh', 'discrete')
 KAPPA_POINTS = 257
 #: kappa counts as constant when ``kappa_max / kappa_min - 1`` is below this.
 CONSTANT_RTOL = 1e-9
-#: ``b(t)`` below this fraction of its largest value counts as zero (kappa infinite).
+#: ``b(t)`` below this fraction of its largest value counts as zero (kappa infinite; with
+#: ``sigma^2(t)`` zero too, kappa is left out).
 GAIN_RTOL = 1e-13
 _TERMS = 24
 #: What depends on the plant alone (kappa range, chains of the statistic).
@@ -164,9 +165,15 @@ def kappa_profile(A, Sigma, gram_weight, w, horizon, times):
 def _forms(costates, Sigma, gram_weight):
     gain = np.einsum('ki,ij,kj->k', costates, gram_weight, costates)
     noise = np.einsum('ki,ij,kj->k', costates, Sigma, costates)
-    zero = gain <= GAIN_RTOL * max(float(gain.max()), np.finfo(float).tiny)
+    tiny = np.finfo(float).tiny
+    zero = gain <= GAIN_RTOL * max(float(gain.max()), tiny)
+    # With a singular Sigma the costate can leave range(Sigma) and range(B M^+ B^T) at once
+    # (w at t = T for noise on velocities only): y neither moves nor diffuses there, and
+    # kappa = 0 / 0 is no constraint (NaN, left out of the range).
+    idle = zero & (noise <= GAIN_RTOL * max(float(noise.max()), tiny))
     with np.errstate(divide='ignore'):
         kappa = np.where(zero, math.inf, noise / np.where(zero, 1.0, gain))
+    kappa = np.where(idle, math.nan, kappa)
     return np.maximum(gain, 0.0), noise, kappa
 
 
@@ -189,14 +196,17 @@ def _kappa_range(A, Sigma, gram_weight, w, horizon, points):
     step = scipy.linalg.expm(A * (horizon / (points - 1)))
     costates = adjoint_sequence(step, w, points)
     gain, noise, kappa = _forms(costates, Sigma, gram_weight)
-    if not np.isfinite(kappa).any():
+    active = ~np.isnan(kappa)  # the idle points of a singular Sigma say nothing
+    if not np.isfinite(kappa[active]).any():
         return KappaRange(kappa_min=math.inf, kappa_max=math.inf)
-    if np.isfinite(kappa).all() and kappa.max() - kappa.min() <= CONSTANT_RTOL * kappa.min():
-        middle = float(np.median(kappa))
+    values = kappa[active]
+    if np.isfinite(values).all() and values.max() - values.min() <= CONSTANT_RTOL * values.min():
+        middle = float(np.median(values))
         return KappaRange(kappa_min=middle, kappa_max=middle)
 
     def at(t):
-        return float(kappa_profile(A, Sigma, gram_weight, w, horizon, [t])[2][0])
+        value = float(kappa_profile(A, Sigma, gram_weight, w, horizon, [t])[2][0])
+        return kappa_min_guess if math.isnan(value) else value
 
     def refine(index, sense):
         low = times[max(index - 1, 0)]
@@ -206,10 +216,11 @@ def _kappa_range(A, Sigma, gram_weight, w, horizon, points):
                                                options={'xatol': 1e-10 * horizon})
         return min(sense * kappa[index], sense * found.fun) * sense
 
-    low = refine(int(np.argmin(kappa)), 1.0)
-    high = math.inf if not np.isfinite(kappa).all() else refine(int(np.argmax(kappa)), -1.0)
+    kappa_min_guess = float(np.nanmedian(kappa))
+    low = refine(int(np.nanargmin(kappa)), 1.0)
+    high = math.inf if not np.isfinite(values).all() else refine(int(np.nanargmax(kappa)), -1.0)
     if high - low <= CONSTANT_RTOL * low:
-        high = low = float(np.median(kappa))
+        high = low = float(np.median(values))
     return KappaRange(kappa_min=float(low), kappa_max=float(high))
 
 

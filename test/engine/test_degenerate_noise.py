@@ -389,3 +389,13 @@ def test_effort_factor_of_a_singular_chain_keeps_the_admissible_inputs():
     dense = effort_factor(sampled.chain.B_d[:, 1:], None, sigma_root=sampled.chain.Sigma_d_factor,
                           field='sample_time (Sigma_d)')
     np.testing.assert_allclose(chain.gram_weight, dense.gram_weight, rtol=1e-12, atol=1e-30)
+
+
+def test_feedback_of_velocity_noise_is_the_divergence_floor():
+    # B M^+ B^T = Sigma: kappa = 1 wherever y moves (at t = T it neither moves nor diffuses).
+    solver = solver_of(MSD)
+    result = solver.feedback(p1=0.9).result
+    assert result.kappa_constant and result.kappa_min == pytest.approx(1.0, rel=1e-12)
+    floor = mpr.binary_kl(p1=0.9, p0=solver.min_energy(p1=0.9).p0)
+    assert result.e_min_feedback == pytest.approx(float(floor), rel=1e-12)
+    assert result.e_min_feedback < result.e_min
