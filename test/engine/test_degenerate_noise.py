@@ -18,6 +18,7 @@ from qeelgs_ros.engine.results import DeterministicOutcome
 from qeelgs_ros.engine.terminal import DETERMINISTIC_MARGIN, DeterministicTerminalError
 from qeelgs_ros.validation import prepare
 from qeelgs_ros.validation.halfspace import check_halfspace
+from qeelgs_ros.validation.kl import check_kl
 import support.reference as mpr
 
 #: The mass-spring-damper of docs/modeling.md with force noise only: velocity noise.
@@ -196,7 +197,11 @@ def test_probability_at_energy_of_a_semidefinite_plant():
 def test_plan_of_velocity_noise_reaches_p1_on_the_simulated_chain():
     setup = prepare(solver_of(MSD), p1=0.9)
     checks = {check.name: check for check in check_halfspace(setup, 20000, seed=3)}
-    for name in ('halfspace_plan', 'halfspace_discrete_plan', 'halfspace_no_control'):
+    # The simulated log-likelihood ratio of the paths is the energy: B^T Sigma^+ B is the
+    # divergence (Girsanov inside range(Sigma)).
+    checks.update({check.name: check for check in check_kl(setup, 20000, seed=3)})
+    for name in ('halfspace_plan', 'halfspace_discrete_plan', 'halfspace_no_control',
+                 'kl_continuous', 'kl_sampled_chain', 'kl_discrete_plan'):
         check = checks[name]
         assert check.passed and abs(check.value - check.expected) <= 4.0 * check.se, (
             name, check.value, check.expected, check.se)
