@@ -10,6 +10,7 @@ unreachable); in between, the answer is refused with its estimate.
 """
 
 from dataclasses import dataclass
+import functools
 import math
 from typing import Optional
 
@@ -307,11 +308,18 @@ def _cut_bound(model, horizon):
     level = noise_cut(model.Sigma)
     if level == 0.0:
         return 0.0
-    mu = float(np.linalg.eigvalsh(0.5 * (model.A + model.A.T))[-1])
+    mu = _log_norm(np.ascontiguousarray(model.A).tobytes(), model.state_dim)
     with np.errstate(over='ignore'):
         growth = horizon if mu == 0.0 else math.expm1(min(2.0 * mu * horizon, 700.0)) / (
             2.0 * mu)
     return level * growth
+
+
+@functools.lru_cache(maxsize=8)
+def _log_norm(data, n):
+    """Largest eigenvalue of ``(A + A^T) / 2`` (memoized per A): ``|e^{At}| <= e^{mu t}``."""
+    A = np.frombuffer(data, dtype=float).reshape(n, n)
+    return float(np.linalg.eigvalsh(0.5 * (A + A.T))[-1])
 
 
 def deterministic_outcome(model, unit, norm, horizon, costate, spread, std_bound,
@@ -337,7 +345,7 @@ def deterministic_outcome(model, unit, norm, horizon, costate, spread, std_bound
         raise NumericalLimitError(
             'w', f'w^T X_T is deterministic up to rounding on [0, {horizon!r}] (standard '
             f'deviation at most {norm * std_bound:.3g}), and its mean '
-            f'{norm * mean:.17g} lies within {norm * width:.3g} of event.threshold '
+            f'{norm * mean!r} lies within {norm * width:.3g} of event.threshold '
             f'{model.threshold!r}: whether the event holds is not resolved',
             math.inf)
     holds = margin >= 0.0
@@ -353,18 +361,18 @@ def deterministic_outcome(model, unit, norm, horizon, costate, spread, std_bound
     where = ('meets event.threshold exactly (the event is the closed halfspace)' if margin == 0
              else f'{"exceeds" if holds else "is below"} event.threshold {model.threshold!r}')
     reason = (f'w^T X_T is deterministic on [0, {horizon!r}]: {noise}{state} '
-              f'(w^T V_T w = 0), so w^T X_T equals its mean {norm * mean:.17g}, which '
+              f'(w^T V_T w = 0), so w^T X_T equals its mean {norm * mean!r}, which '
               f'{where}; under zero input the event {outcome} with probability exactly '
               f'{1.0 if holds else 0.0:g}, and no open-loop input gives a probability strictly '
               'between 0 and 1 (an input only shifts w^T X_T, deterministically)')
     if not reachable:
         reason += '; no input moves w^T X_T either (w^T W_c w is not resolved from zero)'
     elif holds:
-        reason += (f'; any shift below {shift:.17g} makes the event fail, at an energy above '
-                   f'{energy:.17g}')
+        reason += (f'; any shift below {shift!r} makes the event fail, at an energy above '
+                   f'{energy!r}')
     else:
-        reason += (f'; the shift {shift:.17g} makes the event certain, at the energy '
-                   f'{energy:.17g} = shift^2 / (2 w^T W_c w)')
+        reason += (f'; the shift {shift!r} makes the event certain, at the energy '
+                   f'{energy!r} = shift^2 / (2 w^T W_c w)')
     return DeterministicOutcome(probability=1.0 if holds else 0.0, mean=norm * mean,
                                 threshold=model.threshold, margin=norm * margin,
                                 margin_error=norm * margin_error, std_bound=norm * std_bound,
