@@ -30,10 +30,10 @@ __all__ = ['adjoint_sequence', 'CANCELLATION_FLOOR', 'ContinuousControl', 'effor
 #: ``k * eps`` times the largest (k coordinates).  Only cancellation makes a rank,
 #: never a small noise level: the rule is the same in any units of the coordinates.
 NOISE_RANK_RTOL = float(np.finfo(float).eps)
-#: Smallest relative Cholesky pivot (times n) above which the factor's row errors cover the
-#: rounding of Sigma in every direction: below, a form along the cancellation is off by
-#: ``n eps / pivot`` relative, and :func:`noise_cut` gives the backward error instead.
-CANCELLATION_FLOOR = 1e-8
+#: Smallest relative Cholesky pivot (times n) at which the factor's row errors still cover
+#: the rounding of Sigma: below, a form along the cancellation can be off by ``n eps /
+#: pivot`` relative, more than they say, and :func:`noise_cut` adds the backward error.
+CANCELLATION_FLOOR = 1e-3
 #: Relative singular-value threshold of the input matrix: a direction of range(B) counts
 #: when its singular value exceeds ``max(n, m) * eps * sigma_max(B)`` (the rule of
 #: ``numpy.linalg.matrix_rank``).  Rank is a property of B, never of the noise.

@@ -404,3 +404,26 @@ def test_feedback_of_velocity_noise_is_the_divergence_floor():
     floor = mpr.binary_kl(p1=0.9, p0=solver.min_energy(p1=0.9).p0)
     assert result.e_min_feedback == pytest.approx(float(floor), rel=1e-12)
     assert result.e_min_feedback < result.e_min
+
+
+@pytest.mark.parametrize('weakest', [1e-6, 1e-9, 1e-12, 1e-14, 1e-15])
+def test_a_small_eigenvalue_along_w_is_answered_right_or_refused_with_its_estimate(weakest):
+    # Positive definite, but its Cholesky pivot cancels: along the weak direction the form
+    # carries the factorization's backward error, eps ||Sigma|| against weakest.
+    c, s = math.cos(0.5), math.sin(0.5)
+    strong, weak = np.array([c, s]), np.array([-s, c])
+    Sigma = np.outer(strong, strong) + weakest * np.outer(weak, weak)
+    Sigma = 0.5 * (Sigma + Sigma.T)
+    plant = {'A': -np.eye(2), 'B': [[1.0], [0.0]], 'R': [[1.0]], 'Sigma': Sigma,
+             'horizon': 1.0, 'threshold': 0.1}
+    for w in (weak, strong):
+        reference = mpr.Reference(plant['A'], plant['B'], Sigma, 1.0, w, threshold=0.1,
+                                  R=plant['R'])
+        try:
+            result = solver_of(plant, w=w).min_energy(p1=0.9, p0=0.4)
+        except NumericalLimitError as error:
+            assert error.rel_error_estimate > 1e-6 and 'estimated relative error' in error.reason
+            assert w is weak
+            continue
+        assert rel(result.e_min, reference.min_energy(p1=0.9, p0=0.4)['e_min']) <= (
+            result.rel_error_estimate)
