@@ -107,7 +107,24 @@ def noise_factor(Sigma, field='system.Sigma'):
     Positive definite (every Cholesky pivot above the rounding level of its own
     diagonal entry, :func:`resolved_triangle`): the Cholesky factor, shape (n, n).
     Otherwise the factor of rank r < n of :func:`_correlation_factor`, shape (n, r).
+    Memoized per Sigma (the model's checks and its Gramians ask for the same one); the
+    arrays of the factor are read-only.
     """
+    Sigma = np.ascontiguousarray(Sigma, dtype=float)
+    return _noise_factor(Sigma.tobytes(), Sigma.shape[0], field)
+
+
+@functools.lru_cache(maxsize=8)
+def _noise_factor(data, n, field):
+    Sigma = np.frombuffer(data, dtype=float).reshape(n, n)
+    factor = _factor_of_noise(Sigma, field)
+    for array in (factor.root, factor.row_error):
+        array.setflags(write=False)
+    return factor
+
+
+def _factor_of_noise(Sigma, field):
+    """Return the factor of :func:`noise_factor` (not memoized)."""
     try:
         with np.errstate(over='ignore', invalid='ignore'):
             lower = np.linalg.cholesky(Sigma)
