@@ -21,12 +21,12 @@ from typing import Optional
 
 import numpy as np
 
-from .control import noise_factor, range_excess, range_refusal, resolved_triangle
 from .errors import ModelError
 # Re-exported: callers import the coercions from this module too.
 from .inputs import (as_count, as_matrix, as_scalar, as_vector, direction,  # noqa: F401
                      is_empty, noise_covariance, numbers, positive_definite,
                      positive_semidefinite, probability, PSD_RTOL, symmetric, SYMMETRY_RTOL)
+from .noise import noise_factor, range_excess, range_refusal, resolved_triangle
 
 __all__ = ['check_noise', 'MAX_STATE_DIM', 'MAX_STEPS', 'Model', 'ModelError',
            'request_direction',

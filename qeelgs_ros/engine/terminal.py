@@ -17,8 +17,8 @@ from typing import Optional
 import numpy as np
 
 from .cache import HorizonGramians
-from .control import noise_cut
 from .errors import ModelError, NumericalLimitError
+from .noise import noise_cut
 from .results import DeterministicOutcome
 
 __all__ = ['ACCURACY_RTOL', 'deterministic_outcome', 'DeterministicTerminalError',

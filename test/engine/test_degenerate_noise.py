@@ -13,7 +13,8 @@ from mpmath import mp
 import numpy as np
 import pytest
 from qeelgs_ros.engine import Model, ModelError, NumericalLimitError, Solver
-from qeelgs_ros.engine.control import effort_factor, noise_factor, range_excess
+from qeelgs_ros.engine.control import effort_factor
+from qeelgs_ros.engine.noise import noise_factor, range_excess
 from qeelgs_ros.engine.results import DeterministicOutcome
 from qeelgs_ros.engine.terminal import DETERMINISTIC_MARGIN, DeterministicTerminalError
 from qeelgs_ros.validation import prepare
