@@ -18,6 +18,8 @@ import scipy.linalg
 from .errors import ModelError, NumericalLimitError
 from .gramians import Factor
 from .inputs import numbers
+# noise_factor is re-exported: callers import it from this module too.
+from .noise import noise_factor, range_excess, range_refusal, resolved_triangle, whitening
 
 __all__ = ['adjoint_sequence', 'ContinuousControl', 'effort_factor', 'EffortFactor',
            'input_rank', 'M_RANK_RTOL', 'noise_factor', 'quadratic_sum', 'zoh_sequence']
@@ -88,20 +90,6 @@ def _row_norms(matrix):
     return np.linalg.norm(matrix, axis=1) if matrix.size else np.zeros(matrix.shape[0])
 
 
-def noise_factor(Sigma, field='system.Sigma'):
-    """Return the Cholesky :class:`Factor` of an SPD noise covariance, or raise ModelError."""
-    try:
-        with np.errstate(over='ignore', invalid='ignore'):
-            lower = np.linalg.cholesky(Sigma)
-    except np.linalg.LinAlgError:
-        raise ModelError(
-            field, 'is numerically singular (Cholesky factorization failed)') from None
-    if not np.isfinite(lower).all():
-        raise NumericalLimitError(field, 'overflows: its Cholesky factor exceeds the '
-                                  'floating-point range')
-    return Factor(lower, Sigma.shape[0] * _EPS * _row_norms(lower))
-
-
 def _weighted_effort(B, R):
     """Return the effort factor of an SPD weight R: ``B R^-1 B^T = (B L_R^-T)(B L_R^-T)^T``."""
     lower = np.linalg.cholesky(R)
@@ -119,6 +107,55 @@ def _weighted_effort(B, R):
                         root=Factor(root, (R.shape[0] + skeel) * _EPS * _row_norms(root)),
                         input_root=root,
                         gain=pinv @ B.T, rank=R.shape[0])
+
+
+def _admissible_inputs(sigma_root, B, field, input_error):
+    """
+    Return None when range(B) lies in range(Sigma), else a basis of the inputs that keep it there.
+
+    For the plant's own Sigma (``field == 'system.Sigma'``) a B that leaves it is refused
+    (:func:`range_refusal`).  For the sampled chain (an explicit R lets B leave range(Sigma),
+    and ``Sigma_d`` may be singular where A never spreads the noise) the inputs U with
+    ``B_d U`` outside range(Sigma_d) have an infinite divergence and are never optimal: the
+    discrete metric is the least divergence over the others, the null space Z of
+    ``(I - P) B_d`` (singular values at most the tolerance times ``|B_d|``).
+    """
+    outside, tolerance = range_excess(sigma_root, B, input_error)
+    if not outside > tolerance:
+        return None
+    if field == 'system.Sigma':
+        raise ModelError(field, range_refusal(sigma_root.root.shape[1], B.shape[0], outside,
+                                              tolerance))
+    basis, singular, _ = np.linalg.svd(sigma_root.root, full_matrices=False)
+    basis = basis[:, singular > 0.0]
+    residual = B - basis @ (basis.T @ B)
+    _, values, right_t = np.linalg.svd(residual, full_matrices=True)
+    top = float(np.linalg.norm(B, 2))
+    small = np.ones(B.shape[1], dtype=bool)
+    small[:values.size] = values <= tolerance * top
+    return right_t[small].T
+
+
+def _restricted_effort(B, admissible, whiten, sigma_root, input_error):
+    """Return the :class:`EffortFactor` of the inputs ``U = Z V`` (Z admissible), in terms of U."""
+    n, m = B.shape
+    with np.errstate(over='ignore', invalid='ignore', divide='ignore'):
+        whitened = whiten(B)
+        weight = whitened.T @ whitened
+    if not admissible.shape[1]:
+        return EffortFactor(weight=_symmetric_part(weight), weight_root=whitened,
+                            pinv=np.zeros((m, m)), pinv_root=np.zeros((m, 0)),
+                            gram_weight=np.zeros((n, n)),
+                            root=Factor(np.zeros((n, 0)), np.zeros(n)),
+                            input_root=np.zeros((n, 0)), gain=np.zeros((m, n)), rank=0)
+    # The admissible part lies in range(Sigma) to the tolerance: the ordinary construction.
+    inner = _effort_in_range(B @ admissible, whiten, sigma_root, input_error)
+    pinv_root = admissible @ inner.pinv_root
+    return EffortFactor(weight=_symmetric_part(weight), weight_root=whitened,
+                        pinv=_symmetric_part(pinv_root @ pinv_root.T), pinv_root=pinv_root,
+                        gram_weight=inner.gram_weight, root=inner.root,
+                        input_root=inner.input_root, gain=admissible @ inner.gain,
+                        rank=inner.rank)
 
 
 def effort_factor(B, Sigma, R=None, field='system.Sigma', sigma_root=None, input_error=0.0):
@@ -141,13 +178,16 @@ def effort_factor(B, Sigma, R=None, field='system.Sigma', sigma_root=None, input
     B : ndarray, shape (n, m)
         Input matrix (its rank is the rank of M).
     Sigma : ndarray, shape (n, n)
-        SPD noise covariance rate (its Cholesky factor may be given as ``sigma_root``).
+        PSD noise covariance rate (its factor may be given as ``sigma_root``).  When it
+        is singular, range(B) must lie in range(Sigma) (:func:`range_excess`); then
+        ``L^-1`` below is the pseudo-inverse ``F^+`` of its factor.
     R : ndarray, shape (m, m), optional
         SPD effort weight replacing M.
     field : str
         Field named when Sigma cannot be factored.
     sigma_root : Factor, optional
-        Lower-triangular factor of Sigma with its row errors.
+        Factor of Sigma with its row errors (lower triangular when Sigma is positive
+        definite, :func:`noise_factor`).
     input_error : float
         Bound of the error of each row of B (0 for a given B; the rounding of a
         computed ``B_d``): range(B) is then known only to ``input_error / sigma_r(B)``.
@@ -160,8 +200,20 @@ def effort_factor(B, Sigma, R=None, field='system.Sigma', sigma_root=None, input
         sigma_root = noise_factor(Sigma, field)
     lower = sigma_root.root
     n, m = B.shape
+    whiten = whitening(sigma_root)
+    if not resolved_triangle(lower):
+        admissible = _admissible_inputs(sigma_root, B, field, input_error)
+        if admissible is not None:
+            return _restricted_effort(B, admissible, whiten, sigma_root, input_error)
+    return _effort_in_range(B, whiten, sigma_root, input_error)
+
+
+def _effort_in_range(B, whiten, sigma_root, input_error):
+    """Return the :class:`EffortFactor` of ``M = B^T Sigma^+ B``, range(B) in range(Sigma)."""
+    lower = sigma_root.root
+    n, m = B.shape
     with np.errstate(over='ignore', invalid='ignore', divide='ignore'):
-        whitened = scipy.linalg.solve_triangular(lower, B, lower=True)
+        whitened = whiten(B)
         weight = whitened.T @ whitened
     if not (np.isfinite(whitened).all() and np.isfinite(weight).all()):
         raise NumericalLimitError('system.B', 'the effort weight B^T Sigma^-1 B overflows '
@@ -175,7 +227,7 @@ def effort_factor(B, Sigma, R=None, field='system.Sigma', sigma_root=None, input
                             root=Factor(np.zeros((n, 0)), np.zeros(n)),
                             input_root=np.zeros((n, 0)), gain=np.zeros((m, n)),
                             rank=0)
-    basis = scipy.linalg.solve_triangular(lower, left[:, :rank], lower=True)
+    basis = whiten(left[:, :rank])
     _, upper = np.linalg.qr(basis)
     with np.errstate(over='ignore', divide='ignore', invalid='ignore'):
         projected = scipy.linalg.solve_triangular(upper, left[:, :rank].T, trans='T').T
@@ -183,7 +235,7 @@ def effort_factor(B, Sigma, R=None, field='system.Sigma', sigma_root=None, input
             upper, (right_t[:rank].T / singular[:rank]).T, trans='T').T
         pinv = factor @ factor.T
         gain = factor @ projected.T
-    if rank == n:
+    if rank == n and resolved_triangle(lower):
         # range(B) is everything: B M^+ B^T = Sigma, with Sigma's own factor.
         root = sigma_root
     else:
