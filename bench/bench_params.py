@@ -101,7 +101,7 @@ def _run(command):
 
 def _startup(reps):
     energy = _command() + ['energy', '--params', DRONE, '--p0', '0.7', '--p1', '0.9',
-                            '--open-loop']
+                           '--open-loop']
     imports = [sys.executable, '-c', 'import numpy, scipy.linalg']
     timing = common.interleaved({'qeelgs_energy': _run(energy), 'imports': _run(imports)},
                                 reps, numbers={'qeelgs_energy': 1, 'imports': 1})

@@ -36,6 +36,7 @@ from .feedback_grid import Grid
 from .feedback_policy import FeedbackPolicy
 from .feedback_reduction import (binary_kl, Frame, is_reachable, kappa_range, MODES,
                                  sampled_chain, terminal_frame)
+from .errors import NumericalLimitError
 from .model import ModelError
 from .results import Record
 
@@ -132,6 +133,10 @@ def _continuous(model, effort, horizon, w, frame, kappas, kl):
                                 kappas.kappa_min * log_ratio)
         value = float(evaluate(lam)[0][0]) - lam * target.q
         return value, 8.0 * np.finfo(float).eps * max(value, 1.0), lam, 'cole_hopf'
+    if not kappas.kappa_min > 0.0:
+        raise NumericalLimitError('Sigma', 'the noise of w^T x vanishes on part of the horizon '
+                                  'where the input still moves it (kappa_min = 0): the '
+                                  'closed-loop optimum is not computed')
     prof = feedback_hjb.profile(model.A, model.Sigma, effort.gram_weight, w, horizon)
     guess = kappas.kappa_min * log_ratio
     solution = feedback_hjb.continuous_optimum(prof, frame.start, frame.spread, target.q,
@@ -341,6 +346,12 @@ def closed_loop(model, effort, horizon_gramians, target, base, w=None, sampled=N
                                 method='trivial', reason=reason, **common)
         return ClosedLoop(result=result, policy=None, frame=frame)
     energy, error, lam, method = _continuous(model, effort, horizon, w, frame, kappas, kl)
+    slack = error + 1e-12 * max(e_open, 1.0)
+    if not floor - slack <= energy <= e_open + slack:
+        # Outside kappa_min kl <= E_fb <= E_open: the solver has failed; never print it.
+        raise NumericalLimitError('p1', f'the closed-loop optimum {energy:.6g} (estimated error '
+                                  f'{error:.2g}) lies outside its bounds [{floor:.6g}, '
+                                  f'{e_open:.6g}]: refused', error / max(abs(energy), 1e-300))
     sampled_fields = {}
     policy = None
     if sampled is not None:

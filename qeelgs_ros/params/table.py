@@ -99,9 +99,10 @@ MODEL_PARAMETERS = (
     ParameterSpec('system.A', 'double_array', [], 'Drift matrix A, n x n row-major [1/s].', True),
     ParameterSpec('system.B', 'double_array', [], 'Input matrix B, n x m row-major.', True),
     ParameterSpec('system.Sigma', 'double_array', [],
-                  'Diffusion covariance rate Sigma, n x n row-major, SPD [x^2/s].', True),
+                  'Diffusion covariance rate Sigma, n x n row-major, symmetric PSD (singular: '
+                  'range(B) inside range(Sigma), or give system.R) [x^2/s].', True),
     ParameterSpec('system.R', 'double_array', [],
-                  'Optional SPD effort weight R, m x m (replaces M = B^T Sigma^-1 B); empty: M.'),
+                  'Optional SPD effort weight R, m x m (replaces M = B^T Sigma^+ B); empty: M.'),
     ParameterSpec('event.w', 'double_array', [], 'Event normal w (n numbers, nonzero).', True),
     ParameterSpec('event.threshold', 'double', 0.0, 'Event level a in {w^T x(T) >= a}.'),
     ParameterSpec('initial_state.x0', 'double_array', [],
