@@ -3,11 +3,13 @@ Start the qeelgs node, plain or as a lifecycle node.
 
     ros2 launch qeelgs_ros qeelgs.launch.py params_file:=config/planar_base.yaml
     ros2 launch launch/qeelgs.launch.py namespace:=/robot1 lifecycle:=true autostart:=true
+    ros2 launch qeelgs_ros qeelgs.launch.py command_topic:=/effort_controller/commands
 
 Arguments: ``params_file``, ``namespace``, ``node_name``, ``use_sim_time``,
 ``log_level``, ``command_topic`` (remap of ``~/control_command``),
-``lifecycle`` (``qeelgs_lifecycle_node``) and ``autostart`` (configure, then
-activate, a lifecycle node).  The parameter file's section for the default
+``joint_trajectory_topic`` (remap of ``~/joint_trajectory``), ``lifecycle``
+(``qeelgs_lifecycle_node``) and ``autostart`` (configure, then activate, a
+lifecycle node).  The parameter file's section for the default
 name (``qeelgs:``) is handed to the node under any name and namespace
 (:func:`qeelgs_ros.node.launch_params.node_parameter_file`).
 """
@@ -37,6 +39,9 @@ ARGUMENTS = {
     'log_level': ('info', 'Logging level of the node (debug, info, warn, error)'),
     'command_topic': ('~/control_command',
                       'Topic of the streamed commands (remap of ~/control_command)'),
+    'joint_trajectory_topic': ('~/joint_trajectory',
+                               'Topic of the plans as JointTrajectory, with joints set '
+                               '(remap of ~/joint_trajectory)'),
     'lifecycle': ('false', 'Start qeelgs_lifecycle_node (managed) instead of qeelgs_node'),
     'autostart': ('true', 'With lifecycle:=true: configure, then activate, at start'),
 }
@@ -55,7 +60,8 @@ def _node_actions(context):
         'name': value['node_name'], 'namespace': value['namespace'], 'output': 'screen',
         'parameters': [node_parameter_file(value['params_file'], value['node_name']),
                        {'use_sim_time': _true(value['use_sim_time'])}],
-        'remappings': [('~/control_command', value['command_topic'])],
+        'remappings': [('~/control_command', value['command_topic']),
+                       ('~/joint_trajectory', value['joint_trajectory_topic'])],
         'ros_arguments': ['--log-level', value['log_level']],
     }
     if not lifecycle:

@@ -4,7 +4,9 @@ The node's ROS parameters: declared from :mod:`qeelgs_ros.params.table`, updated
 Three callbacks per update: the pre-set one stores integers given for
 doubles as doubles, the on-set one validates the whole candidate set and
 builds its warmed solver (the only place that decides), the post-set one
-swaps that solver in.
+swaps that solver in.  A read-only parameter given with the value it has is
+left out of an update instead of refused, so the node's own dump
+(``ros2 param dump``) loads back as a whole (``ros2 param load``).
 """
 
 from dataclasses import dataclass
@@ -20,11 +22,13 @@ from ..engine import ModelError, solver_for
 from ..params.model_parameters import model_from_parameters
 from ..params.table import EXECUTION_PARAMETERS, MODEL_PARAMETERS, NODE_PARAMETERS
 
-__all__ = ['INITIAL_STATE_PARAMETERS', 'ParameterCallbacks', 'descriptor', 'model_value',
-           'normalized']
+__all__ = ['INITIAL_STATE_PARAMETERS', 'ParameterCallbacks', 'UNCHANGED_READ_ONLY', 'descriptor',
+           'model_value', 'normalized']
 
 #: The model parameters that belong to the initial state (see the ``~/state`` callback).
 INITIAL_STATE_PARAMETERS = ('initial_state.x0', 'initial_state.P0')
+#: Reason of the success of setting a read-only parameter to the value it has.
+UNCHANGED_READ_ONLY = 'read-only, unchanged'
 #: Node-level parameters and the attribute of the node that mirrors each.
 NODE_ATTRIBUTES = {
     'max_plan_steps': 'max_plan_steps',
@@ -35,6 +39,8 @@ NODE_ATTRIBUTES = {
 }
 
 _MODEL_SPECS = {spec.name: spec for spec in MODEL_PARAMETERS}
+#: The parameters whose values the pre-set callback normalizes.
+_SPECS = dict(_MODEL_SPECS, **{spec.name: spec for spec in EXECUTION_PARAMETERS})
 _WANTED = {'int': 'an integer', 'double': 'a number', 'double_array': 'a list of numbers'}
 _CONSTRAINTS = {
     'int': 'integer; 0 infers n from system.A',
@@ -55,6 +61,8 @@ _TYPE_WORDS = {
 }
 
 
+#: String parameters that also take a list (of names).
+_LISTS_AS_TEXT = ('joints',)
 #: Array types: an empty list of any of them means [] (``ros2 param set ... "[]"`` sends an
 #: empty BOOL_ARRAY, ``ros2 param load`` of ``[]`` an empty BYTE_ARRAY).
 _ARRAY_TYPES = (Parameter.Type.BYTE_ARRAY, Parameter.Type.BOOL_ARRAY,
@@ -99,8 +107,17 @@ def model_value(spec, parameter):
 
 
 def normalized(spec, parameter):
-    """Return the parameter with integers turned into doubles where doubles are expected."""
+    """
+    Return the parameter with integers turned into doubles where doubles are expected.
+
+    An empty list of any element type, or no value, given for a list
+    parameter becomes an empty DOUBLE_ARRAY (for ``joints``, a string
+    parameter that takes a list, the empty string).
+    """
     type_ = parameter.type_
+    if spec.name in _LISTS_AS_TEXT and (type_ == Parameter.Type.NOT_SET
+                                        or _empty_array(parameter)):
+        return Parameter(parameter.name, Parameter.Type.STRING, spec.default)
     if spec.kind == 'double' and type_ == Parameter.Type.INTEGER:
         return Parameter(parameter.name, Parameter.Type.DOUBLE, float(parameter.value))
     if spec.kind == 'double_array' and (
@@ -157,6 +174,32 @@ class _Staged:
 
 class ParameterCallbacks:
     """The parameter side of :class:`~qeelgs_ros.node.qeelgs_node.QeelgsNode` (a mixin)."""
+
+    def set_parameters_atomically(self, parameter_list):
+        """
+        Set ``parameter_list`` at once (:meth:`rclpy.node.Node.set_parameters_atomically`).
+
+        Both parameter services (``~/set_parameters``, which ``ros2 param load``
+        calls one parameter at a time, and ``~/set_parameters_atomically``) come
+        here.  A read-only parameter (``diagnostics_period``, rclpy's
+        ``start_type_description_service``) given with the value it already
+        has is left out: setting it changes nothing, so it succeeds with the
+        reason ``read-only, unchanged``.  Any other value of it is refused as
+        rclpy refuses it.
+        """
+        changing = [p for p in parameter_list if not self._unchanged_read_only(p)]
+        if parameter_list and not changing:
+            return SetParametersResult(successful=True, reason=UNCHANGED_READ_ONLY)
+        return super().set_parameters_atomically(changing)
+
+    def _unchanged_read_only(self, parameter):
+        if not self.has_parameter(parameter.name):
+            return False
+        if not self.describe_parameter(parameter.name).read_only:
+            return False
+        current = self.get_parameter(parameter.name)
+        return (current.type_ == parameter.type_
+                and current.get_parameter_value() == parameter.get_parameter_value())
 
     def declare_from_table(self, tolerant=False):
         """
@@ -220,9 +263,14 @@ class ParameterCallbacks:
         self._snr_cache = (None, None)
 
     def pre_set_parameters_callback(self, parameters):
-        """Pre-set callback: store integers given for double parameters as doubles."""
-        return [normalized(_MODEL_SPECS[p.name], p) if p.name in _MODEL_SPECS else p
-                for p in parameters]
+        """
+        Pre-set callback: store integers given for double parameters as doubles.
+
+        An empty list of any type, or no value, given for a list parameter is
+        stored as its empty value (``[]``; ``''`` for ``joints``), as a dump
+        writes it.
+        """
+        return [normalized(_SPECS[p.name], p) if p.name in _SPECS else p for p in parameters]
 
     def on_set_parameters_callback(self, parameters):
         """

@@ -8,7 +8,6 @@ here asserts a duration.
 """
 
 import signal
-import time
 
 from action_msgs.msg import GoalStatus
 import numpy as np
@@ -24,6 +23,9 @@ pytestmark = pytest.mark.ros
 
 COMMANDS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 LONG = ExecutePlan.Goal(p1=0.9, horizon=10.0)
+#: A goal whose first command differs from every command of the goals under test.
+FENCE = ExecutePlan.Goal(p1=0.8, p0=0.7)
+FENCE_PLAN = Solver(load_model(DRONE)).plan(p1=0.8, p0=0.7)
 
 
 @pytest.fixture
@@ -43,11 +45,24 @@ def feedback_collector():
     return collector, lambda msg: collector(msg.feedback)
 
 
-def settle(collector, count):
-    """Wait for ``count`` messages, then a little more: nothing else may come."""
+def settle(client, collector, count):
+    """
+    Wait for ``count`` messages; return every message the finished goals sent.
+
+    A fence goal follows: its first command is published after anything the
+    finished goals published, and one reliable writer delivers in order, so the
+    messages before it are all there are (the fence is then cancelled).
+    """
     assert collector.wait_count(count)
-    time.sleep(0.3)
-    return rows(collector)
+    first = list(FENCE_PLAN.u[0])
+    fence = client.send_goal(ExecutePlan, 'execute_plan', FENCE)
+    try:
+        assert collector.wait_for(lambda ms: any(list(m.data) == first for m in ms[count:]))
+    finally:
+        client.cancel(fence)
+        client.result(fence)
+    sent = rows(collector)
+    return sent[:next(k for k in range(count, len(sent)) if list(sent[k]) == first)]
 
 
 def test_success_ends_with_one_zero_command(client, commands):
@@ -57,7 +72,7 @@ def test_success_ends_with_one_zero_command(client, commands):
     plan = Solver(load_model(DRONE)).plan(p1=0.9, p0=0.7)
     assert response.status == GoalStatus.STATUS_SUCCEEDED, result.message
     assert result.steps_published == plan.steps and result.final_command == 'zero'
-    sent = settle(commands, plan.steps + 1)
+    sent = settle(client, commands, plan.steps + 1)
     assert len(sent) == plan.steps + 1
     assert np.array_equal(sent[:-1], plan.u)
     assert np.array_equal(sent[-1], np.zeros(plan.input_dim))
@@ -73,7 +88,7 @@ def test_cancel_ends_with_one_zero_command(client, commands):
     response = client.result(handle)
     assert response.status == GoalStatus.STATUS_CANCELED
     result = response.result
-    sent = settle(commands, result.steps_published + 1)
+    sent = settle(client, commands, result.steps_published + 1)
     assert len(sent) == result.steps_published + 1 and result.final_command == 'zero'
     assert np.array_equal(sent[-1], [0.0]) and np.all(sent[:-1] != 0.0)
 
@@ -89,7 +104,7 @@ def test_preemption_ends_the_old_plan_with_a_zero_before_the_new_one(client, com
     assert new_response.status == GoalStatus.STATUS_SUCCEEDED
     first = old_response.result.steps_published
     plan = Solver(load_model(DRONE)).plan(p1=0.9, p0=0.7)
-    sent = settle(commands, first + 1 + plan.steps + 1)
+    sent = settle(client, commands, first + 1 + plan.steps + 1)
     assert len(sent) == first + 1 + plan.steps + 1
     assert np.array_equal(sent[first], [0.0])  # the old plan's end
     assert np.array_equal(sent[first + 1:-1], plan.u)
@@ -121,7 +136,7 @@ def test_hold_repeats_the_last_command_and_none_sends_nothing(client, commands, 
         client.cancel(handle)
         result = client.result(handle).result
         extra = 1 if word == 'hold' else 0
-        sent = settle(commands, result.steps_published + extra)
+        sent = settle(client, commands, result.steps_published + extra)
         assert len(sent) == result.steps_published + extra
         assert result.final_command == word
         if word == 'hold':

@@ -2,13 +2,16 @@
 ros2_control outputs, limits and the deadline policy of ``~/execute_plan``, over real topics.
 
 The node runs on the planar base (m = 2 inputs) with ``joints`` set, so
-``~/joint_trajectory`` carries every plan.  The two controllers are stood in
-for by subscriptions made exactly as theirs are in ros2_controllers
-(``joint_trajectory_controller`` and ``forward_command_controller`` both
-subscribe with ``rclcpp::SystemDefaultsQoS()``): the topic name, the type,
-the QoS, and the checks each controller makes before using a message
-(joint names and strictly increasing times; ``data`` length equal to the
-number of joints, finite values).
+``~/joint_trajectory`` carries every plan, and both outputs remapped onto
+the controllers' topics as ``docs/ros2_control.md`` does it
+(``/arm_controller/joint_trajectory``, ``/effort_controller/commands``).
+The two controllers are stood in for by subscriptions made exactly as theirs
+are in ros2_controllers (``joint_trajectory_controller`` and
+``forward_command_controller`` both subscribe with
+``rclcpp::SystemDefaultsQoS()``): the topic name, the type, the QoS, and the
+checks each controller makes before using a message (joint names, one value
+per joint in every field given, strictly increasing times; ``data`` length
+equal to the number of joints, no NaN).
 """
 
 import subprocess
@@ -31,13 +34,19 @@ from trajectory_msgs.msg import JointTrajectory
 pytestmark = pytest.mark.ros
 
 JOINTS = ['base_x_joint', 'base_y_joint']
+#: The controllers' topics (docs/ros2_control.md) and the remaps onto them.
+TRAJECTORY_TOPIC = '/arm_controller/joint_trajectory'
+COMMAND_TOPIC = '/effort_controller/commands'
+REMAPS = ['-r', f'~/joint_trajectory:={TRAJECTORY_TOPIC}',
+          '-r', f'~/control_command:={COMMAND_TOPIC}']
 GOAL = ExecutePlan.Goal(p1=0.9)
 
 
 @pytest.fixture(scope='module')
 def node(ros):
     process = NodeProcess(PLANAR, parameters={'joints': '[' + ', '.join(JOINTS) + ']',
-                                              'trajectory_field': 'velocities'})
+                                              'trajectory_field': 'velocities'},
+                          ros_args=REMAPS)
     yield process
     code = process.stop()
     stderr = process.stderr()
@@ -63,21 +72,25 @@ def joint_trajectory_controller_accepts(msg, joints):
         return False
     if any(len(p.effort) for p in msg.points):
         return False  # "Trajectories with effort fields are currently not supported"
+    fields = ('positions', 'velocities', 'accelerations')
+    if any(len(getattr(p, f)) not in (0, len(joints)) for p in msg.points for f in fields):
+        return False  # each field given has one value per joint
+    if any(len(getattr(p, f)) != len(getattr(msg.points[0], f))
+           for p in msg.points for f in fields):
+        return False  # every point gives the same fields
     times = [p.time_from_start.sec + 1e-9 * p.time_from_start.nanosec for p in msg.points]
     return all(later > earlier for earlier, later in zip(times, times[1:]))
 
 
 def forward_command_controller_accepts(msg, joints):
-    """Check a command as forward_command_controller does: one finite number per joint."""
-    return len(msg.data) == len(joints) and bool(np.isfinite(msg.data).all())
+    """Check a command as forward_command_controller does: one number per joint, no NaN."""
+    return len(msg.data) == len(joints) and not np.isnan(msg.data).any()
 
 
 @pytest.fixture
 def controllers(client):
-    trajectory = client.collect(JointTrajectory, '/qeelgs/joint_trajectory',
-                                qos_profile_system_default)
-    forward = client.collect(Float64MultiArray, '/qeelgs/control_command',
-                             qos_profile_system_default)
+    trajectory = client.collect(JointTrajectory, TRAJECTORY_TOPIC, qos_profile_system_default)
+    forward = client.collect(Float64MultiArray, COMMAND_TOPIC, qos_profile_system_default)
     assert trajectory.wait_matched() and forward.wait_matched()
     yield trajectory, forward
     client.drop(trajectory)

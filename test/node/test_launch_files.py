@@ -24,7 +24,9 @@ LAUNCH = os.path.join(ROOT, 'launch')
 SINGLE = os.path.join(LAUNCH, 'qeelgs.launch.py')
 FLEET = os.path.join(LAUNCH, 'multi_robot.launch.py')
 SINGLE_ARGUMENTS = {'params_file', 'namespace', 'node_name', 'use_sim_time', 'log_level',
-                    'command_topic', 'lifecycle', 'autostart'}
+                    'command_topic', 'joint_trajectory_topic', 'lifecycle', 'autostart'}
+#: The node's topics a launch argument remaps, and their default (no remap).
+REMAPPED = {'command_topic': '~/control_command', 'joint_trajectory_topic': '~/joint_trajectory'}
 
 
 def tree_of(path):
@@ -85,9 +87,21 @@ def test_single_node_launch_declares_its_arguments():
     defaults = {name: ast.literal_eval(value.elts[0]) for name, value in table.items()
                 if isinstance(value.elts[0], ast.Constant)}
     assert defaults['node_name'] == 'qeelgs' and defaults['lifecycle'] == 'false'
-    assert defaults['command_topic'] == '~/control_command'
-    assert {'~/control_command', 'qeelgs_lifecycle_node', 'qeelgs_node',
-            '--log-level'} <= strings(tree)
+    for argument, topic in REMAPPED.items():
+        assert defaults[argument] == topic
+    assert {'qeelgs_lifecycle_node', 'qeelgs_node', '--log-level'} <= strings(tree)
+    assert remapped_topics(tree) == {topic: argument for argument, topic in REMAPPED.items()}
+
+
+def remapped_topics(tree):
+    """Return ``{topic: argument}`` of the ``(topic, value['argument'])`` remapping pairs."""
+    pairs = {}
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.Tuple) and len(node.elts) == 2
+                and isinstance(node.elts[0], ast.Constant) and str(node.elts[0].value)[:2] == '~/'
+                and isinstance(node.elts[1], ast.Subscript)):
+            pairs[node.elts[0].value] = ast.literal_eval(node.elts[1].slice)
+    return pairs
 
 
 def fleet_table():
@@ -104,6 +118,17 @@ def test_fleet_launch_declares_one_parameter_file_per_robot():
     tree = tree_of(FLEET)
     assert '_params' in strings(tree) and calls(tree, 'LaunchConfiguration')
     assert calls(tree, 'node_parameter_file')
+
+
+def test_fleet_launch_remaps_the_same_topics_per_robot():
+    tree = tree_of(FLEET)
+    remaps = {suffix: ast.literal_eval(value)
+              for suffix, value in literal_table(tree, 'REMAPS').items()}
+    # robotN_command_topic, robotN_joint_trajectory_topic: as the single launch's arguments.
+    assert {suffix: topic for suffix, (topic, _) in remaps.items()} == REMAPPED
+    node_calls = [call for call in calls(tree, 'Node')
+                  if any(k.arg == 'remappings' for k in call.keywords)]
+    assert len(node_calls) == 1 and calls(tree, 'DeclareLaunchArgument')
 
 
 def test_node_parameter_file_serves_any_name_and_namespace(tmp_path):

@@ -322,12 +322,12 @@ def test_empty_array_of_any_type_means_not_given(client, drone_params, array_typ
         restore(client, drone_params)
 
 
-def test_a_dump_of_the_parameters_loads_back(client, drone_params, tmp_path):
-    """``ros2 param dump`` then ``ros2 param load``: the same calls, through rclpy's client."""
-    from rclpy.parameter import parameter_dict_from_yaml_file, parameter_value_to_python
+def dump_of(client, node_name='/qeelgs'):
+    """Return the node's parameters as ``ros2 param dump`` writes them (YAML text)."""
+    from rclpy.parameter import parameter_value_to_python
     from rclpy.parameter_client import AsyncParameterClient
     import yaml
-    parameters = AsyncParameterClient(client.node, '/qeelgs')
+    parameters = AsyncParameterClient(client.node, node_name)
     assert parameters.wait_for_services(timeout_sec=60.0)
     names = sorted(wait_future(parameters.list_parameters()).result.names)
     values = wait_future(parameters.get_parameters(names)).values
@@ -338,14 +338,85 @@ def test_a_dump_of_the_parameters_loads_back(client, drone_params, tmp_path):
         for key in parents:
             branch = branch.setdefault(key, {})
         branch[leaf] = parameter_value_to_python(value)
+    return yaml.dump({node_name: {'ros__parameters': tree}}, default_flow_style=False)
+
+
+@pytest.mark.parametrize('name, empty', [('max_command', []), ('joints', '')])
+def test_no_value_or_an_empty_list_of_a_list_parameter_is_its_empty_value(client, name, empty):
+    """A dump can hold ``max_command: null``, ``joints: []``: both mean "not given"."""
+    for value in (ParameterValue(type=ParameterType.PARAMETER_NOT_SET),
+                  ParameterValue(type=ParameterType.PARAMETER_BOOL_ARRAY)):
+        response = client.call(SetParameters, 'set_parameters', SetParameters.Request(
+            parameters=[ParameterMsg(name=name, value=value)]))
+        assert response.results[0].successful, response.results[0].reason
+        assert [value for _, value in client.get_parameters([name]).values()] == [empty]
+
+
+def test_a_dump_of_the_parameters_loads_back(client, drone_params, tmp_path):
+    """``ros2 param dump`` then ``ros2 param load`` (one parameter at a time), through rclpy."""
+    from rclpy.parameter import parameter_dict_from_yaml_file
+    from rclpy.parameter_client import AsyncParameterClient
+    parameters = AsyncParameterClient(client.node, '/qeelgs')
     dump = tmp_path / 'dump.yaml'
-    dump.write_text(yaml.dump({'/qeelgs': {'ros__parameters': tree}}, default_flow_style=False))
-    assert 'P0: []' in dump.read_text() and 'R: []' in dump.read_text()
+    dump.write_text(dump_of(client))
+    text = dump.read_text()
+    assert 'P0: []' in text and 'R: []' in text
+    assert 'diagnostics_period: 1.0' in text and 'start_type_description_service: true' in text
     results = wait_future(parameters.load_parameter_file(str(dump))).results
     loaded = list(parameter_dict_from_yaml_file(str(dump)))
+    assert len(results) == len(loaded) > len(MODEL_PARAMETER_NAMES)
     failed = {name: result.reason for name, result in zip(loaded, results)
               if not result.successful}
-    # Only the read-only parameters refuse to be set (rclpy's words).
-    assert set(failed) == {'diagnostics_period', 'start_type_description_service'}, failed
-    assert all('read-only' in reason for reason in failed.values())
+    assert failed == {}
+    reasons = dict(zip(loaded, (result.reason for result in results)))
+    # The read-only ones are already at the dumped value: left as they are.
+    assert reasons['diagnostics_period'] == reasons['start_type_description_service'] == (
+        'read-only, unchanged')
     assert_serves(client, Solver(load_model(DRONE)))
+
+
+def test_a_dump_sets_atomically_and_read_only_values_still_refuse_a_change(client, tmp_path):
+    """The whole dump in one ``~/set_parameters_atomically`` call; a new read-only value fails."""
+    from rclpy.parameter import parameter_dict_from_yaml_file
+    dump = tmp_path / 'dump.yaml'
+    dump.write_text(dump_of(client))
+    dumped = list(parameter_dict_from_yaml_file(str(dump)).values())
+    result = client.set_parameters_atomically(
+        [Parameter.from_parameter_msg(parameter) for parameter in dumped])
+    assert result.successful, result.reason
+    assert_serves(client, Solver(load_model(DRONE)))
+    for name, value in (('diagnostics_period', 2.0), ('start_type_description_service', False)):
+        before = client.get_parameters([name])
+        result = client.set_parameters_atomically({name: value})
+        assert not result.successful and 'read-only' in result.reason, result.reason
+        assert client.get_parameters([name]) == before
+    # Read-only and unchanged beside a real change: the change is applied.
+    result = client.set_parameters_atomically({'diagnostics_period': 1.0, 'horizon': 2.0})
+    try:
+        assert result.successful, result.reason
+        assert_serves(client, Solver(load_model(DRONE).replace(horizon=2.0)))
+    finally:
+        assert client.set_parameters_atomically({'horizon': 1.0}).successful
+
+
+def test_a_dump_starts_a_node_as_its_parameter_file(client, tmp_path):
+    """The dump as ``--params-file`` of a new node (renamed in the file and by ``__node``)."""
+    from rclpy.parameter_client import AsyncParameterClient
+    from support.ros_harness import NodeProcess, RosClient
+    dump = tmp_path / 'dump.yaml'
+    dump.write_text(dump_of(client).replace('/qeelgs:', '/qeelgs_from_dump:', 1))
+    process = NodeProcess(str(dump), ros_args=['-r', '__node:=qeelgs_from_dump'])
+    try:
+        with RosClient('test_dump_start_client', target='/qeelgs_from_dump') as other:
+            assert other.wait_ready(), process.stderr()
+            assert_serves(other, Solver(load_model(DRONE)))
+            assert model_parameters(other) == model_parameters(client)
+            # And the dump loads into the node started from it.
+            results = wait_future(AsyncParameterClient(other.node, '/qeelgs_from_dump')
+                                  .load_parameter_file(str(dump))).results
+            assert results and all(result.successful for result in results), [
+                result.reason for result in results if not result.successful]
+            assert model_parameters(other) == model_parameters(client)
+        assert process.stop() == 0, process.stderr()
+    finally:
+        process.cleanup()
