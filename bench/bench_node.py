@@ -30,6 +30,9 @@ Three measurements, in one run:
   the DDS source timestamps of consecutive ``~/control_command`` messages are
   compared with dt (p50, p99 and max of ``|gap - dt|``), and so are the gaps
   of the receive timestamps.
+* **Lateness.**  The command stream at 100 Hz and 1 kHz, idle and with 8
+  query clients, against a bare rclpy timer in the same run (see the
+  lateness section below; also alone: ``--lateness``).
 
 Every process uses ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a
 ``ROS_DOMAIN_ID`` of this run (from the process id, not the inherited one).
@@ -422,8 +425,14 @@ def run(quick=False):
                + (f'{four:.0f} requests/s with 4 client processes; ' if four else '')
                + f'command stream at 100 Hz: p99 |gap - dt| {source.get("p99", 0) * 1e3:.3f} ms')
     env_record = common.environment()
+    # The command-stream lateness, with a node of its own (joints set), in the same section.
+    lateness = run_lateness(quick=quick)
+    targets += lateness['targets']
+    rows += lateness['rows']
+    summary += '; command lateness: ' + lateness['summary']
     return {
         'summary': summary,
+        'lateness': lateness,
         'targets': targets,
         'rows': rows,
         'latency': latency,
@@ -453,8 +462,11 @@ def run(quick=False):
 # command k is its DDS source timestamp minus its due time: the node's planned start (the
 # header.stamp of its ~/joint_trajectory, so the node runs with `joints` set) plus k dt, k
 # found from the command's value (the plan's rows are distinct; the feedback can drop
-# messages at 1 kHz); the timer's start (printed by its process) plus k dt.  Skipped steps
-# come from the result.
+# messages at 1 kHz); the timer's start (printed by its process) plus the index of the
+# period each tick serves (rcl skips the periods a late timer missed; the tick publishes
+# that index).  The node's deadline rule is applied to both streams alike: a step whose
+# command did not come, or came later than half a step, is skipped; p50/p99/max are over
+# the commands on time, and the skipped steps of both are reported.
 
 #: Target: p99 lateness of the node's stream at most this many times the bare timer's.
 TARGET_LATENESS_RATIO = 1.2
@@ -478,13 +490,16 @@ def serve_timer(dt, steps):
     print('ready', flush=True)
     sys.stdin.readline()
     sent = [0]
-    row = [0.0]
+    dt_ns = int(round(dt * 1e9))
     start = node.get_clock().now().nanoseconds
 
     def tick():
-        if sent[0] < steps:
-            publisher.publish(command_msg(row))
-            sent[0] += 1
+        # rcl skips the periods a late timer missed: each tick serves the period just begun,
+        # whose index it publishes (the due time of this command is start + index dt).
+        index = (node.get_clock().now().nanoseconds - start) // dt_ns
+        if index <= steps:
+            publisher.publish(command_msg([float(index)]))
+        sent[0] = index
 
     timer = node.create_timer(dt, tick)
     print(json.dumps({'start_ns': start}), flush=True)
@@ -501,9 +516,18 @@ def serve_timer(dt, steps):
     return 0
 
 
-def _lateness_figures(lateness_s, skipped, steps):
-    figures = _percentiles(lateness_s) if lateness_s else {}
-    figures.update(skipped=skipped, steps=steps)
+def _lateness_figures(lateness_s, steps, tolerance):
+    """
+    Figures of one stream under the node's deadline rule, applied alike to both streams.
+
+    A step counts as skipped when no command came for it or its command came
+    later than ``tolerance`` (the node skips those; the bare timer sends them
+    late); p50/p99/max are over the commands on time.
+    """
+    on_time = [late for late in lateness_s if late <= tolerance]
+    figures = _percentiles(on_time) if on_time else {}
+    figures.update(skipped=steps - len(on_time), sent_late=len(lateness_s) - len(on_time),
+                   steps=steps)
     return figures
 
 
@@ -530,7 +554,8 @@ def _lateness_case(client, dt, horizon, load, env):
             qos),
         client.node.create_subscription(
             Float64MultiArray, BARE_TIMER_TOPIC,
-            lambda msg, info: timer_stamps.append(info['source_timestamp']), qos),
+            lambda msg, info: timer_stamps.append((int(msg.data[0]), info['source_timestamp'])),
+            qos),
         client.node.create_subscription(JointTrajectory, f'{NODE}/joint_trajectory',
                                         plans.append, 10)]
     timer = subprocess.Popen([sys.executable, os.path.abspath(__file__), '--bare-timer',
@@ -562,8 +587,9 @@ def _lateness_case(client, dt, horizon, load, env):
                        horizon + TIMEOUT).result
         timer.wait(horizon + TIMEOUT)
         deadline = time.monotonic() + 3.0
-        while (len(node_stamps) < result.steps_published or len(timer_stamps) < steps
-               or not plans) and time.monotonic() < deadline:
+        while (len(node_stamps) < result.steps_published or not plans
+               or not any(index >= steps for index, _ in timer_stamps[-1:])) and (
+                time.monotonic() < deadline):
             time.sleep(0.01)
     finally:
         action.destroy()
@@ -577,10 +603,12 @@ def _lateness_case(client, dt, horizon, load, env):
     dt_ns = int(round(dt * 1e9))
     node_late = [(stamp - start - step_of[value] * dt_ns) * 1e-9
                  for value, stamp in node_stamps if value in step_of]
-    timer_late = [(stamp - timer_start - (k + 1) * dt_ns) * 1e-9
-                  for k, stamp in enumerate(timer_stamps[:steps])]
-    node = _lateness_figures(node_late, result.steps_skipped, steps)
-    bare = _lateness_figures(timer_late, steps - len(timer_stamps), steps)
+    # The timer's period 0 begins at its start: its first tick serves period 1 (due at dt).
+    timer_late = [(stamp - timer_start - index * dt_ns) * 1e-9
+                  for index, stamp in timer_stamps if 1 <= index <= steps]
+    assert len(node_late) == result.steps_published, 'a command of the node was not matched'
+    node = _lateness_figures(node_late, steps, dt / 2)
+    bare = _lateness_figures(timer_late, steps, dt / 2)
     ratio = node['p99'] / bare['p99'] if node.get('p99') and bare.get('p99') else float('nan')
     return {'rate_hz': 1.0 / dt, 'clients': load, 'node_lateness_s': node,
             'bare_timer_lateness_s': bare, 'ratio_p99': ratio}
@@ -645,7 +673,7 @@ def run_lateness(quick=False):
                          'p50_ms': figures.get('p50', float('nan')) * 1e3,
                          'p99_ms': figures.get('p99', float('nan')) * 1e3,
                          'max_ms': figures.get('max', float('nan')) * 1e3,
-                         'skipped': figures['skipped']})
+                         'skipped': figures['skipped'], 'sent_late': figures['sent_late']})
         targets.append(common.target(
             f"lateness_p99_ratio_{case['rate_hz']:g}hz_{case['clients']}clients",
             f'p99 command lateness, node / bare rclpy timer ({label})', case['ratio_p99'],
@@ -654,7 +682,8 @@ def run_lateness(quick=False):
         f"{c['rate_hz']:g} Hz, {c['clients']} clients: p99 lateness "
         f"{c['node_lateness_s'].get('p99', float('nan')) * 1e3:.3f} ms (node, "
         f"{c['node_lateness_s']['skipped']} skipped) vs "
-        f"{c['bare_timer_lateness_s'].get('p99', float('nan')) * 1e3:.3f} ms (timer), "
+        f"{c['bare_timer_lateness_s'].get('p99', float('nan')) * 1e3:.3f} ms (timer, "
+        f"{c['bare_timer_lateness_s']['skipped']} skipped), "
         f"ratio {c['ratio_p99']:.2f}" for c in cases) + f' (target <= {TARGET_LATENESS_RATIO})'
     return {'summary': summary, 'targets': targets, 'rows': rows, 'cases': cases,
             'exit_code': code, 'ros_domain_id': domain, 'environment': common.environment()}
