@@ -175,6 +175,25 @@ class _Staged:
 class ParameterCallbacks:
     """The parameter side of :class:`~qeelgs_ros.node.qeelgs_node.QeelgsNode` (a mixin)."""
 
+    def declare_parameter(self, name, value=None, descriptor=None, ignore_override=False):
+        """
+        Declare a parameter (:meth:`rclpy.node.Node.declare_parameter`), stored normalized.
+
+        rcl gives a file's ``[]`` no value; a list parameter of the table
+        (``system.R``, ``max_command``, ``joints``, ...) given so is stored as its
+        empty value, so the node's dump shows ``[]`` (or ``''``), never ``null``,
+        which ``ros2 param load`` could not set back.
+        """
+        parameter = super().declare_parameter(name, value, descriptor, ignore_override)
+        spec = _SPECS.get(name)
+        if spec is None or parameter.type_ != Parameter.Type.NOT_SET:
+            return parameter
+        stored = normalized(spec, parameter)
+        if stored.type_ == Parameter.Type.NOT_SET:
+            return parameter  # a required scalar without a value: refused when configured
+        self.set_parameters([stored])
+        return self.get_parameter(name)
+
     def set_parameters_atomically(self, parameter_list):
         """
         Set ``parameter_list`` at once (:meth:`rclpy.node.Node.set_parameters_atomically`).

@@ -411,7 +411,8 @@ def test_a_dump_starts_a_node_as_its_parameter_file(client, tmp_path):
             assert other.wait_ready(), process.stderr()
             assert_serves(other, Solver(load_model(DRONE)))
             assert model_parameters(other) == model_parameters(client)
-            # And the dump loads into the node started from it.
+            # The same dump again ([] stays [], never null), and it loads into the new node.
+            assert dump_of(other, '/qeelgs_from_dump') == dump.read_text()
             results = wait_future(AsyncParameterClient(other.node, '/qeelgs_from_dump')
                                   .load_parameter_file(str(dump))).results
             assert results and all(result.successful for result in results), [
