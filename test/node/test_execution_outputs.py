@@ -15,7 +15,6 @@ equal to the number of joints, no NaN).
 """
 
 import subprocess
-import time
 
 from action_msgs.msg import GoalStatus
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -66,6 +65,37 @@ def plan_of(**kwargs):
     return Solver(load_model(PLANAR)).plan(**kwargs)
 
 
+#: A goal whose first command differs from every command of the goals under test.
+FENCE = ExecutePlan.Goal(p1=0.8, p0=0.7)
+
+
+def before_a_fence(client, trajectory, forward):
+    """
+    Return what each controller got before a fence goal's first message.
+
+    One reliable writer per topic delivers in order, so the fence's trajectory
+    and its first command come after everything the goals before it published;
+    the fence is then cancelled.
+    """
+    first = list(plan_of(p1=0.8, p0=0.7).u[0])
+
+    def starts_trajectory(msg):
+        return list(msg.points[0].velocities) == first
+
+    def starts_commands(msg):
+        return list(msg.data) == first
+    handle = client.send_goal(ExecutePlan, 'execute_plan', FENCE)
+    try:
+        assert forward.wait_for(lambda ms: any(map(starts_commands, ms)))
+        assert trajectory.wait_for(lambda ms: any(map(starts_trajectory, ms)))
+    finally:
+        client.cancel(handle)
+        client.result(handle)
+    plans, sent = trajectory.snapshot(), forward.snapshot()
+    return (plans[:[starts_trajectory(m) for m in plans].index(True)],
+            sent[:[starts_commands(m) for m in sent].index(True)])
+
+
 def joint_trajectory_controller_accepts(msg, joints):
     """Check a trajectory as joint_trajectory_controller does before taking it."""
     if list(msg.joint_names) != joints or not msg.points:
@@ -103,8 +133,7 @@ def test_both_controllers_get_the_plan_as_they_expect_it(client, controllers):
     assert response.status == GoalStatus.STATUS_SUCCEEDED, response.result.message
     plan = plan_of(p1=0.9)
     assert trajectory.wait_count(1) and forward.wait_count(plan.steps + 1)
-    time.sleep(0.3)
-    [msg] = trajectory.snapshot()
+    [msg], sent = before_a_fence(client, trajectory, forward)
     assert joint_trajectory_controller_accepts(msg, JOINTS)
     assert msg.header.stamp.sec > 0  # the planned start
     assert len(msg.points) == plan.steps + 1  # and the final command at T
@@ -114,7 +143,7 @@ def test_both_controllers_get_the_plan_as_they_expect_it(client, controllers):
         assert list(point.positions) == list(point.effort) == list(point.accelerations) == []
     values = np.array([list(p.velocities) for p in msg.points])
     assert np.array_equal(values[:-1], plan.u) and not values[-1].any()
-    sent = forward.snapshot()
+    assert len(sent) == plan.steps + 1
     assert all(forward_command_controller_accepts(m, JOINTS) for m in sent)
     assert np.array_equal(np.array([list(m.data) for m in sent[:-1]]), plan.u)
 
@@ -184,7 +213,7 @@ def test_bad_execution_parameters_are_refused_with_the_reason(client, values, wo
 
 def test_a_late_stream_skips_steps_instead_of_sending_them_late(client, controllers):
     """With a tolerance of 1 ns nearly every step is late: those are skipped, none sent twice."""
-    _, forward = controllers
+    trajectory, forward = controllers
     assert client.set_parameters({'late_tolerance': 1e-9})[0].successful
     try:
         feedback = []
@@ -199,8 +228,6 @@ def test_a_late_stream_skips_steps_instead_of_sending_them_late(client, controll
     assert result.steps_skipped > 0
     assert result.steps_published + result.steps_skipped == steps
     assert forward.wait_count(result.steps_published + 1)
-    time.sleep(0.3)
-    assert len(forward.snapshot()) == result.steps_published + 1
     sent_steps = [f.step for f in feedback]
     assert len(sent_steps) == len(set(sent_steps)) == result.steps_published
     assert f'{result.steps_skipped} skipped' in result.message
@@ -215,6 +242,9 @@ def test_a_late_stream_skips_steps_instead_of_sending_them_late(client, controll
         assert values['last_plan_steps'] == str(steps)
     finally:
         client.drop(diagnostics)
+    # After the diagnostics check: the fence is an execution of its own.
+    _, sent = before_a_fence(client, trajectory, forward)
+    assert len(sent) == result.steps_published + 1
 
 
 def _skipped_warning(msg):
