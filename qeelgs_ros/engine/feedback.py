@@ -32,11 +32,11 @@ import numpy as np
 
 from . import feedback_dp, feedback_hjb
 from .equality import min_energy, quantile_gap
+from .errors import NumericalLimitError
 from .feedback_grid import Grid
 from .feedback_policy import FeedbackPolicy
 from .feedback_reduction import (binary_kl, Frame, is_reachable, kappa_range, MODES,
                                  sampled_chain, terminal_frame)
-from .errors import NumericalLimitError
 from .model import ModelError
 from .results import Record
 

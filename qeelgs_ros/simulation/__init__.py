@@ -7,8 +7,8 @@ statistics of the terminal state; :mod:`.estimates` holds the records a run
 returns (estimates with standard errors, histograms).
 """
 
-from .drifts import (chain_kl, continuous_drift, initial_factor, mean_shift, whitened_drift,
-                     zoh_drift)
+from .drifts import (chain_kl, continuous_drift, initial_factor, mean_shift, noise_root,
+                     whitened_drift, zoh_drift)
 from .estimates import (binomial_se, BlockMoments, Estimate, Histogram, HistogramRequest,
                         RunningMoments)
 from .events import ellipsoid, halfspace, interval, projection
@@ -20,5 +20,6 @@ __all__ = ['binomial_se', 'BLOCK_ELEMENTS', 'block_paths', 'BlockMoments', 'byte
            'chain_kl', 'CHUNK_BYTES', 'chunk_paths', 'continuous_drift', 'ellipsoid', 'Estimate',
            'halfspace', 'Histogram', 'HistogramRequest', 'initial_factor', 'interval',
            'LOG_LIKELIHOOD_RATIO', 'MAX_BLOCK_PATHS', 'mean_shift', 'MIN_BLOCK_PATHS',
-           'projection', 'RunningMoments', 'simulate', 'simulate_zoh', 'SimulationResult',
+           'noise_root', 'projection', 'RunningMoments', 'simulate', 'simulate_zoh',
+           'SimulationResult',
            'Stopped', 'whitened_drift', 'zoh_drift']

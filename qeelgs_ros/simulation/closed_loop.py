@@ -11,7 +11,7 @@ the terminal statistics.
 
 import numpy as np
 
-from .drifts import initial_factor
+from .drifts import initial_factor, noise_root
 from .estimates import BlockMoments, RunningMoments
 from .simulator import (_block_generator, _plan_chunks, block_paths, bytes_per_path,
                         CHUNK_BYTES, SimulationResult, Stopped)
@@ -88,7 +88,7 @@ def simulate_feedback(chain, policy, paths, seed=0, statistics=None, x0=None, P0
     statistics = dict(statistics or {})
     x0 = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float).reshape(n)
     initial = initial_factor(P0, n)
-    lower = np.linalg.cholesky(np.asarray(chain.Sigma_d, dtype=float))
+    lower = noise_root(chain.Sigma_d)
     weight = np.asarray(policy.weight, dtype=float)
     steps = int(policy.steps)
     root = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)

@@ -12,7 +12,8 @@ divergence ``1/2 sum_k d_k^T Sigma_d^-1 d_k`` (:func:`chain_kl`).
 import numpy as np
 import scipy.linalg
 
-__all__ = ['chain_kl', 'continuous_drift', 'initial_factor', 'mean_shift', 'whitened_drift',
+__all__ = ['chain_kl', 'continuous_drift', 'initial_factor', 'mean_shift', 'noise_root',
+           'whitened_drift',
            'zoh_drift']
 
 
@@ -86,17 +87,39 @@ def mean_shift(transition, drift):
     return mean
 
 
+def noise_root(noise_cov):
+    """
+    Return L, shape (n, n), with ``L L^T = Sigma_d``.
+
+    The lower Cholesky factor, or for a singular (positive semidefinite) Sigma_d the
+    eigenvector factor (eigenvalues clipped at 0).
+    """
+    noise_cov = np.asarray(noise_cov, dtype=float)
+    try:
+        return np.linalg.cholesky(noise_cov)
+    except np.linalg.LinAlgError:
+        values, vectors = np.linalg.eigh(0.5 * (noise_cov + noise_cov.T))
+        return vectors * np.sqrt(np.clip(values, 0.0, None))
+
+
 def whitened_drift(noise_cov, drift):
     """
-    Rows ``L^-1 d_k`` with ``Sigma_d = L L^T`` (lower Cholesky factor).
+    Return the rows ``L^-1 d_k`` with ``Sigma_d = L L^T`` (lower Cholesky factor).
+
+    ``L^+ d_k`` for a singular Sigma_d, whose drifts the engine keeps inside its range.
 
     Returns
     -------
     ndarray, shape (N, n)
 
     """
-    lower = np.linalg.cholesky(np.asarray(noise_cov, dtype=float))
-    return scipy.linalg.solve_triangular(lower, np.asarray(drift, dtype=float).T, lower=True).T
+    drift = np.asarray(drift, dtype=float)
+    noise_cov = np.asarray(noise_cov, dtype=float)
+    try:
+        lower = np.linalg.cholesky(noise_cov)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(noise_root(noise_cov), drift.T, rcond=None)[0].T
+    return scipy.linalg.solve_triangular(lower, drift.T, lower=True).T
 
 
 def chain_kl(noise_cov, drift):

@@ -28,7 +28,7 @@ from typing import Callable, Dict, List, Optional
 
 import numpy as np
 
-from .drifts import chain_kl, initial_factor, whitened_drift, zoh_drift
+from .drifts import chain_kl, initial_factor, noise_root, whitened_drift, zoh_drift
 from .estimates import BlockMoments, Estimate, Histogram, RunningMoments
 
 __all__ = ['BLOCK_ELEMENTS', 'block_paths', 'bytes_per_path', 'CHUNK_BYTES', 'chunk_paths',
@@ -151,7 +151,7 @@ class _Stepper:
     def __init__(self, transition, noise_cov, drift, x0, P0, log_likelihood):
         self.n = transition.shape[0]
         self.steps = drift.shape[0]
-        lower = np.linalg.cholesky(noise_cov)
+        lower = noise_root(noise_cov)
         # One product [A_d  L] [X; z] per step gives A_d X + xi.
         self.step = np.hstack([transition, lower])
         self.drift = drift

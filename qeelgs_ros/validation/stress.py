@@ -15,7 +15,9 @@ from .outcome import aggregate, Case, Check, statistical
 from .progress import stop_requested, Tracker
 from .request import baseline_arguments, check_paths, DEFAULT_PATHS, prepare, seed_sequence
 from .simulations import simulate_inputs
+from ..engine.errors import NumericalLimitError
 from ..engine.model import Model, ModelError
+from ..engine.noise import noise_factor
 from ..engine.solver import Solver
 
 __all__ = ['check_stress', 'cost', 'NEAR_SINGULAR', 'NUMBER', 'RANDOM_DIRECTIONS', 'run',
@@ -62,13 +64,24 @@ def _stress_model(model, A=None, B=None, Sigma=None, w=None, x0=None, P0=None):
 
 
 def _nearly_parallel_input(model, epsilon, rng):
-    """``B' = [B, b_1 + epsilon |b_1| v]`` with a random unit v orthogonal to ``b_1``."""
+    """
+    ``B' = [B, b_1 + epsilon |b_1| v]`` with a random unit v orthogonal to ``b_1``, or None.
+
+    For a singular Sigma v is drawn inside range(Sigma) (a column outside it would make
+    the model need an explicit R); None when range(Sigma) has no direction besides b_1.
+    """
     first = model.B[:, 0]
     v = rng.standard_normal(model.state_dim)
+    factor = noise_factor(model.Sigma).root
+    if factor.shape[1] < model.state_dim:
+        basis = np.linalg.svd(factor, full_matrices=False)[0]
+        v = basis @ (basis.T @ v)
     if first.any():
         v -= (v @ first) / (first @ first) * first
-    v /= np.linalg.norm(v) or 1.0
-    extra = first + epsilon * np.linalg.norm(first) * v
+    size = np.linalg.norm(v)
+    if not size > 1e-8:  # v was a standard normal draw of norm about sqrt(n)
+        return None
+    extra = first + epsilon * np.linalg.norm(first) * v / size
     return np.column_stack([model.B, extra])
 
 
@@ -118,6 +131,7 @@ def check_stress(setup, paths=DEFAULT_PATHS, seed=0, directions=RANDOM_DIRECTION
     baseline = baseline_arguments(setup.baseline)
     target = {'p1': setup.probabilities['p1'], 'q1': setup.probabilities['q1']}
     checks = []
+    notes = []
 
     cases = []
     for index in range(directions):
@@ -133,8 +147,17 @@ def check_stress(setup, paths=DEFAULT_PATHS, seed=0, directions=RANDOM_DIRECTION
     for name, epsilon, key in (('near_singular_M', NEAR_SINGULAR, 2),
                                ('truncated_M', TRUNCATED, 3)):
         stop_requested(should_stop)
-        stressed = _stress_model(model, B=_nearly_parallel_input(model, epsilon, rng))
-        sub = prepare(Solver(stressed), **target, **baseline)
+        extended = _nearly_parallel_input(model, epsilon, rng)
+        if extended is None:
+            notes.append(f'{name}: not applicable, range(Sigma) has no direction besides b_1')
+            continue
+        stressed = _stress_model(model, B=extended)
+        try:
+            sub = prepare(Solver(stressed), **target, **baseline)
+        except NumericalLimitError as error:
+            # An honest refusal is not a wrong answer: it is reported, not simulated.
+            notes.append(f'{name}: refused by the engine ({error.reason})')
+            continue
         effort = sub.solver.cache.effort
         singular = np.linalg.svd(effort.weight, compute_uv=False)
         condition = singular[0] / singular[-1] if singular[-1] > 0 else math.inf
@@ -152,7 +175,7 @@ def check_stress(setup, paths=DEFAULT_PATHS, seed=0, directions=RANDOM_DIRECTION
     checks.append(statistical(
         'weak_direction', NUMBER, estimate, setup.target,
         f'extra state coupled by {WEAK_COUPLING:g}: R_T^2 = {weak.energy.r2:.3e}, '
-        f'E_min = {weak.energy.e_min:.4e}'))
+        f'E_min = {weak.energy.e_min:.4e}' + ''.join(f'; {note}' for note in notes)))
 
     unreachable = Solver(_augmented(model, UNREACHABLE_COUPLING))
     try:

@@ -36,3 +36,23 @@ def test_continuous_drift_is_exact_for_a_linear_input(drone):
         drift = mc.continuous_drift(control.at, model.A, model.B, chain.A_d, model.horizon, steps)
         shift = float(model.w @ mc.mean_shift(chain.A_d, drift))
         assert shift == pytest.approx(control.shift, rel=1e-12)
+
+
+def test_noise_root_of_a_singular_covariance_reproduces_it():
+    rng = np.random.default_rng(3)
+    factor = rng.standard_normal((4, 2))
+    cov = factor @ factor.T  # rank 2
+    root = mc.noise_root(cov)
+    assert root.shape == (4, 4)
+    np.testing.assert_allclose(root @ root.T, cov, rtol=0, atol=1e-13 * np.abs(cov).max())
+    np.testing.assert_array_equal(mc.noise_root(2.0 * np.eye(3)),
+                                  np.linalg.cholesky(2.0 * np.eye(3)))
+
+
+def test_whitened_drift_of_a_singular_covariance_gives_the_pseudo_inverse_divergence():
+    rng = np.random.default_rng(4)
+    factor = rng.standard_normal((4, 2))
+    cov = factor @ factor.T
+    drift = (factor @ rng.standard_normal((2, 5))).T  # rows inside range(cov)
+    expected = 0.5 * float(np.einsum('ki,ij,kj->', drift, np.linalg.pinv(cov), drift))
+    assert math.isclose(mc.chain_kl(cov, drift), expected, rel_tol=1e-10)
