@@ -254,6 +254,9 @@ def closed_loop(client, offline, rows):
     log = tempfile.NamedTemporaryFile(prefix='qeelgs_demo_plant_', suffix='.log', delete=False)
     plant = start_plant(log)
     try:
+        # The plant's statuses are volatile: match them before its first step can come.
+        wait_for(lambda: plant_sub.get_publisher_count() > 0,
+                 "the plant's status topic was not matched")
         wait_for(lambda: any(status_values(s).get('x0_source') == 'state topic' for s in nodes),
                  "the node did not report the plant's state")
         status, result, commands, feedback = execute_plan(

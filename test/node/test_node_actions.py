@@ -7,7 +7,6 @@ goal states.
 """
 
 import signal
-import time
 
 from action_msgs.msg import GoalStatus
 import numpy as np
@@ -27,6 +26,10 @@ pytestmark = pytest.mark.ros
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 COMMANDS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+
+#: A goal whose first command differs from every command of the goals under test.
+FENCE = ExecutePlan.Goal(p1=0.8, p0=0.7)
+FENCE_PLAN = Solver(load_model(DRONE)).plan(p1=0.8, p0=0.7)
 
 
 @pytest.fixture
@@ -97,9 +100,19 @@ def test_cancel_stops_within_one_step(client, commands):
     assert not result.success and 'canceled after' in result.message
     assert published_before_cancel <= result.steps_published <= published_before_cancel + 1
     assert result.steps_published < 50
-    assert commands.wait_count(result.steps_published + 1)  # and the final command
-    time.sleep(0.3)  # nothing more may come
-    assert len(commands.snapshot()) == result.steps_published + 1
+    count = result.steps_published + 1  # and the final command
+    assert commands.wait_count(count)
+    # Nothing more may come: a fence goal's first command is published after anything the
+    # cancelled goal sent, and one reliable writer delivers in order.
+    first = list(FENCE_PLAN.u[0])
+    fence = client.send_goal(ExecutePlan, 'execute_plan', FENCE)
+    try:
+        assert commands.wait_for(lambda ms: any(list(m.data) == first for m in ms[count:]))
+    finally:
+        client.cancel(fence)
+        client.result(fence)
+    sent = [list(m.data) for m in commands.snapshot()]
+    assert sent[count] == first
 
 
 def test_queries_are_answered_while_a_plan_runs(client):
