@@ -15,6 +15,7 @@ import threading
 from typing import Callable, Optional
 
 import numpy as np
+import scipy.linalg
 import scipy.linalg.lapack
 
 from .control import effort_factor, EffortFactor, noise_factor
@@ -51,7 +52,19 @@ def _condition_squared(lower):
     """Return the square of LAPACK's 1-norm condition estimate of a triangular factor."""
     if not lower.size:
         return 1.0
-    reciprocal, info = scipy.linalg.lapack.dtrcon(lower, norm='1', uplo='L')
+    trcon = getattr(scipy.linalg.lapack, 'dtrcon', None)
+    if trcon is not None:
+        reciprocal, info = trcon(lower, norm='1', uplo='L')
+    else:
+        # scipy < 1.12 (Jazzy's 1.11) has no dtrcon: the exact 1-norm condition, O(n^3),
+        # which is at least LAPACK's estimate.
+        try:
+            inverse = scipy.linalg.solve_triangular(lower, np.eye(lower.shape[0]), lower=True)
+        except (np.linalg.LinAlgError, ValueError):
+            return math.inf
+        with np.errstate(over='ignore', invalid='ignore'):
+            reciprocal = 1.0 / (np.linalg.norm(lower, 1) * np.linalg.norm(inverse, 1))
+        info = 0
     if info != 0 or not reciprocal > 0.0:
         return math.inf
     return 1.0 / (reciprocal * reciprocal)

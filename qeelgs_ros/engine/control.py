@@ -19,7 +19,8 @@ from .errors import ModelError, NumericalLimitError
 from .gramians import Factor
 from .inputs import numbers
 # noise_factor is re-exported: callers import it from this module too.
-from .noise import noise_factor, range_excess, range_refusal, resolved_triangle, whitening
+from .noise import (factor_rank_floor, noise_factor, range_excess, range_refusal,
+                    resolved_triangle, whitening)
 
 __all__ = ['adjoint_sequence', 'ContinuousControl', 'effort_factor', 'EffortFactor',
            'input_rank', 'M_RANK_RTOL', 'noise_factor', 'quadratic_sum', 'zoh_sequence']
@@ -127,7 +128,7 @@ def _admissible_inputs(sigma_root, B, field, input_error):
         raise ModelError(field, range_refusal(sigma_root.root.shape[1], B.shape[0], outside,
                                               tolerance))
     basis, singular, _ = np.linalg.svd(sigma_root.root, full_matrices=False)
-    basis = basis[:, singular > 0.0]
+    basis = basis[:, singular > factor_rank_floor(sigma_root.root, singular)]
     residual = B - basis @ (basis.T @ B)
     _, values, right_t = np.linalg.svd(residual, full_matrices=True)
     top = float(np.linalg.norm(B, 2))
@@ -208,6 +209,14 @@ def effort_factor(B, Sigma, R=None, field='system.Sigma', sigma_root=None, input
     return _effort_in_range(B, whiten, sigma_root, input_error)
 
 
+def _solve_transposed(upper, rhs):
+    """Return ``upper^-T rhs``; NaN where ``upper`` is exactly singular (as newer scipy gives)."""
+    try:
+        return scipy.linalg.solve_triangular(upper, rhs, trans='T')
+    except np.linalg.LinAlgError:  # scipy < 1.12 raises on a zero pivot
+        return np.full(np.shape(rhs), np.nan)
+
+
 def _effort_in_range(B, whiten, sigma_root, input_error):
     """Return the :class:`EffortFactor` of ``M = B^T Sigma^+ B``, range(B) in range(Sigma)."""
     lower = sigma_root.root
@@ -230,9 +239,8 @@ def _effort_in_range(B, whiten, sigma_root, input_error):
     basis = whiten(left[:, :rank])
     _, upper = np.linalg.qr(basis)
     with np.errstate(over='ignore', divide='ignore', invalid='ignore'):
-        projected = scipy.linalg.solve_triangular(upper, left[:, :rank].T, trans='T').T
-        factor = scipy.linalg.solve_triangular(
-            upper, (right_t[:rank].T / singular[:rank]).T, trans='T').T
+        projected = _solve_transposed(upper, left[:, :rank].T).T
+        factor = _solve_transposed(upper, (right_t[:rank].T / singular[:rank]).T).T
         pinv = factor @ factor.T
         gain = factor @ projected.T
     if rank == n and resolved_triangle(lower):

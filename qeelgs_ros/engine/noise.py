@@ -19,8 +19,8 @@ import scipy.linalg
 from .errors import ModelError, NumericalLimitError
 from .gramians import Factor
 
-__all__ = ['CANCELLATION_FLOOR', 'noise_cut', 'noise_factor', 'NOISE_RANK_RTOL', 'range_excess',
-           'range_refusal', 'resolved_triangle', 'whitening']
+__all__ = ['CANCELLATION_FLOOR', 'factor_rank_floor', 'noise_cut', 'noise_factor',
+           'NOISE_RANK_RTOL', 'range_excess', 'range_refusal', 'resolved_triangle', 'whitening']
 
 #: Relative eigenvalue threshold of the noise: a direction of Sigma's correlation matrix
 #: (or a Cholesky pivot, relative to its diagonal entry) counts when it exceeds
@@ -194,7 +194,7 @@ def range_excess(sigma_root, B, input_error=0.0):
     if top == 0.0:
         return 0.0, 0.0
     basis, singular, _ = np.linalg.svd(root, full_matrices=False)
-    rank = int(np.count_nonzero(singular > 0.0))
+    rank = int(np.count_nonzero(singular > factor_rank_floor(root, singular)))
     basis = basis[:, :rank]
     residual = B - basis @ (basis.T @ B)
     outside = float(np.linalg.norm(residual, 2)) / top
@@ -204,6 +204,17 @@ def range_excess(sigma_root, B, input_error=0.0):
     tolerance = (max(n, m) * _EPS + float(relative.max(initial=0.0)) * condition
                  + input_error / top)
     return outside, tolerance
+
+
+def factor_rank_floor(root, singular):
+    """
+    Return the level below which a singular value of the factor ``root`` is rounding.
+
+    The factor is already cut at the rank rule of :func:`noise_factor`; what is left
+    below ``max(shape) eps sigma_1`` is the rounding of its exact zeros (LAPACK
+    builds differ: 0 or 1e-17), never noise.
+    """
+    return max(root.shape) * _EPS * (float(singular[0]) if singular.size else 0.0)
 
 
 def whitening(sigma_root):

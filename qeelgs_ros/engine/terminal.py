@@ -257,6 +257,10 @@ class DeterministicTerminalError(ModelError):
 #: Standard deviations by which the mean must clear the threshold for a probability that
 #: is 0 or 1 in every digit of a double (``Phi(-40)`` is below the smallest double).
 DETERMINISTIC_MARGIN = 40.0
+#: Factor on the transition's rounding model when deciding the side of a deterministic mean:
+#: the model counts the doublings, not the rounding of expm's own Pade step, which differs
+#: between scipy releases (7.5 ulp measured on e^{-1.5} with scipy 1.11).
+DETERMINISTIC_ROUNDING = 8.0
 
 
 def _P0_scale(model, costate):
@@ -342,7 +346,8 @@ def deterministic_outcome(model, unit, norm, horizon, costate, spread, std_bound
     mean = float(costate @ model.x0)
     level = model.threshold / norm
     margin = mean - level
-    margin_error = float(spread @ np.abs(model.x0)) + _EPS * (abs(mean) + abs(level))
+    margin_error = (DETERMINISTIC_ROUNDING * float(spread @ np.abs(model.x0))
+                    + _EPS * (abs(mean) + abs(level)))
     width = margin_error + DETERMINISTIC_MARGIN * std_bound
     exact = margin == 0.0 and width == 0.0
     if not (exact or abs(margin) > width):

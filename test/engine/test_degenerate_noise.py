@@ -394,7 +394,10 @@ def test_effort_factor_of_a_singular_chain_keeps_the_admissible_inputs():
     np.testing.assert_allclose(chain.gain[0], 0.0, atol=1e-14)
     dense = effort_factor(sampled.chain.B_d[:, 1:], None, sigma_root=sampled.chain.Sigma_d_factor,
                           field='sample_time (Sigma_d)')
-    np.testing.assert_allclose(chain.gram_weight, dense.gram_weight, rtol=1e-12, atol=1e-30)
+    # Entries that are zero in exact arithmetic come out at the rounding of the largest one.
+    scale = float(np.abs(dense.gram_weight).max())
+    np.testing.assert_allclose(chain.gram_weight, dense.gram_weight, rtol=1e-12,
+                               atol=8 * np.finfo(float).eps * scale)
 
 
 def test_feedback_of_velocity_noise_is_the_divergence_floor():
