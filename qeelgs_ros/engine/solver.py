@@ -314,12 +314,7 @@ class Solver:
             When ``R_T^2`` is not resolved to :data:`ACCURACY_RTOL`.
 
         """
-        mode = mode or 'zoh'
-        if mode not in MODES:
-            raise ModelError('mode', f'must be one of {", ".join(MODES)}, got {mode!r}')
-        target = resolve('p1', p1, q1)
-        if target is None:
-            raise ModelError('p1', 'give the target probability p1 or its complement q1')
+        mode, target = _mode_and_target(mode, p1, q1)
         if max_command is not None:
             max_command = as_scalar('max_command', max_command, positive=True)
             if max_command == 0.0:
@@ -333,7 +328,7 @@ class Solver:
         if dt is not None:
             field = 'sample_time' if sample_time not in (None, 0.0) else 'horizon'
             if limit_steps:
-                self._check_policy_steps(terminal.horizon, dt, horizon, sample_time)
+                self._check_steps(terminal.horizon, dt, horizon, sample_time)
             if sample_time not in (None, 0.0) or terminal.horizon == self.model.horizon:
                 steps_for(terminal.horizon, dt, field)
                 sampled = self._sampled(terminal.horizon, dt, field=field)
@@ -350,14 +345,19 @@ class Solver:
                 max_command=max_command)
         return self._closed_loops.get(key, build)
 
-    def _check_policy_steps(self, horizon, dt, requested_horizon, requested_sample_time):
-        """Refuse a policy of more than ``max_plan_steps`` steps, with :meth:`plan`'s message."""
+    def _check_steps(self, horizon, dt, requested_horizon, requested_sample_time):
+        """
+        Return ``(field, steps)`` of a plan or policy; refuse more than ``max_plan_steps``.
+
+        The field blamed is ``horizon`` when only the horizon was given, else ``sample_time``.
+        """
         field = 'horizon' if requested_sample_time in (None, 0.0) and requested_horizon not in (
             None, 0.0) else 'sample_time'
         steps = steps_for(horizon, dt, field)
         if steps > self.max_plan_steps:
             raise ModelError(field, f'the plan would have {steps} steps, more than '
                              f'max_plan_steps = {self.max_plan_steps}')
+        return field, steps
 
     def tradeoff(self, p1=None, q1=None, energy=None, p0=None, q0=None, w=None, horizon=None):
         """
@@ -398,22 +398,12 @@ class Solver:
             When the plan's estimated relative error exceeds :data:`ACCURACY_RTOL`.
 
         """
-        mode = mode or 'zoh'
-        if mode not in MODES:
-            raise ModelError('mode', f'must be one of {", ".join(MODES)}, got {mode!r}')
-        target = resolve('p1', p1, q1)
-        if target is None:
-            raise ModelError('p1', 'give the target probability p1 or its complement q1')
+        mode, target = _mode_and_target(mode, p1, q1)
         dt = request_sample_time(self.model, sample_time)
         if dt is None:
             raise ModelError('sample_time', 'no sample time is configured; give one')
         terminal = self._terminal(w, horizon)
-        field = 'horizon' if sample_time in (None, 0.0) and horizon not in (None, 0.0) else (
-            'sample_time')
-        steps = steps_for(terminal.horizon, dt, field)
-        if steps > self.max_plan_steps:
-            raise ModelError(field, f'the plan would have {steps} steps, more than '
-                             f'max_plan_steps = {self.max_plan_steps}')
+        field, steps = self._check_steps(terminal.horizon, dt, horizon, sample_time)
         if steps * self.model.input_dim > MAX_PLAN_VALUES:
             raise ModelError(field, f'the plan would hold {steps} x {self.model.input_dim} '
                              f'values, more than the limit of {MAX_PLAN_VALUES}')
@@ -458,6 +448,17 @@ class Solver:
                           p0=base.p, q0=base.q, p1=target.p, q1=target.q, r2=terminal.r2,
                           horizon=terminal.horizon, w=terminal.w.tolist(),
                           threshold=self.model.threshold)
+
+
+def _mode_and_target(mode, p1, q1):
+    """Return the checked metric (empty: 'zoh') and the target Probability of a query."""
+    mode = mode or 'zoh'
+    if mode not in MODES:
+        raise ModelError('mode', f'must be one of {", ".join(MODES)}, got {mode!r}')
+    target = resolve('p1', p1, q1)
+    if target is None:
+        raise ModelError('p1', 'give the target probability p1 or its complement q1')
+    return mode, target
 
 
 def solver_for(model: Model, previous: Optional[Solver] = None, max_plan_steps=None):

@@ -13,8 +13,7 @@ import numpy as np
 import scipy.linalg
 
 __all__ = ['chain_kl', 'continuous_drift', 'initial_factor', 'mean_shift', 'noise_root',
-           'whitened_drift',
-           'zoh_drift']
+           'whitened_drift', 'zoh_drift']
 
 
 def zoh_drift(B_d, inputs):

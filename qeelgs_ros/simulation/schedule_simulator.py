@@ -34,7 +34,7 @@ def simulate_schedule(schedule, paths, seed=0, control=None, x0=None, max_step=N
     seed : int
         Seed of the noise (``SeedSequence(seed)``).
     control : object with ``at(times) -> ndarray (k, m)``, optional
-        The input (e.g. a :class:`~qeelgs_ros.engine.schedule_gramians.ScheduleControl`);
+        The input (e.g. a :class:`~qeelgs_ros.engine.schedule_control.ScheduleControl`);
         none by default.
     x0 : array_like, shape (n,), optional
         Initial state (zero by default).

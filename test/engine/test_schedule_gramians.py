@@ -18,8 +18,8 @@ from qeelgs_ros.engine import Model, ModelError, NumericalLimitError
 from qeelgs_ros.engine.cache import GramianCache
 from qeelgs_ros.engine.equality import min_energy, Probability, quantile_gap
 from qeelgs_ros.engine.schedule import Schedule, Segment
-from qeelgs_ros.engine.schedule_gramians import (grid_plan, RunItem, sampled_zoh_sequence,
-                                                 schedule_control, ScheduleGramians,
+from qeelgs_ros.engine.schedule_control import sampled_zoh_sequence, schedule_control
+from qeelgs_ros.engine.schedule_gramians import (grid_plan, RunItem, ScheduleGramians,
                                                  StraddleItem)
 from qeelgs_ros.engine.terminal import terminal_statistics
 from qeelgs_ros.simulation.schedule_simulator import simulate_schedule

@@ -200,7 +200,7 @@ def test_tradeoff_record_is_the_engine_record(solver):
 
 
 def test_state_timeout_defaults_to_two_steps():
-    from qeelgs_ros.node.execute import execution_settings
+    from qeelgs_ros.node.execution_settings import execution_settings
     from qeelgs_ros.params.table import EXECUTION_PARAMETERS
     values = {spec.name: spec.default for spec in EXECUTION_PARAMETERS}
     assert values['state_timeout'] == 0.0
