@@ -17,27 +17,27 @@ from qeelgs_ros.engine import Solver
 from qeelgs_ros.params import load_model
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
+from support.command_fence import before_fence, command_stream, fence_command, prime
 from support.ros_harness import Collector, DRONE, NodeProcess, RosClient, TIMEOUT, wait_future
 
 pytestmark = pytest.mark.ros
 
 COMMANDS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 LONG = ExecutePlan.Goal(p1=0.9, horizon=10.0)
-#: A goal whose first command differs from every command of the goals under test.
-FENCE = ExecutePlan.Goal(p1=0.8, p0=0.7)
-FENCE_PLAN = Solver(load_model(DRONE)).plan(p1=0.8, p0=0.7)
+FIRST = fence_command(DRONE)
 
 
 @pytest.fixture
 def commands(client):
     collector = client.collect(Float64MultiArray, '/qeelgs/control_command', COMMANDS)
     assert collector.wait_matched()
+    prime(client, [command_stream(collector, FIRST)])
     yield collector
     client.drop(collector)
 
 
-def rows(collector):
-    return np.array([list(m.data) for m in collector.snapshot()])
+def rows(messages):
+    return np.array([list(m.data) for m in messages])
 
 
 def feedback_collector():
@@ -46,23 +46,10 @@ def feedback_collector():
 
 
 def settle(client, collector, count):
-    """
-    Wait for ``count`` messages; return every message the finished goals sent.
-
-    A fence goal follows: its first command is published after anything the
-    finished goals published, and one reliable writer delivers in order, so the
-    messages before it are all there are (the fence is then cancelled).
-    """
+    """Wait for ``count`` messages; return every message the finished goals sent."""
     assert collector.wait_count(count)
-    first = list(FENCE_PLAN.u[0])
-    fence = client.send_goal(ExecutePlan, 'execute_plan', FENCE)
-    try:
-        assert collector.wait_for(lambda ms: any(list(m.data) == first for m in ms[count:]))
-    finally:
-        client.cancel(fence)
-        client.result(fence)
-    sent = rows(collector)
-    return sent[:next(k for k in range(count, len(sent)) if list(sent[k]) == first)]
+    [sent] = before_fence(client, [command_stream(collector, FIRST)])
+    return rows(sent)
 
 
 def test_success_ends_with_one_zero_command(client, commands):
@@ -159,14 +146,15 @@ def test_a_signal_mid_plan_ends_with_one_zero_command(ros, tmp_path, sig):
             stream = other.collect(Float64MultiArray, f'{namespace}/qeelgs/control_command',
                                    COMMANDS)
             assert stream.wait_matched()
+            prime(other, [command_stream(stream, FIRST)])
             feedback, callback = feedback_collector()
             other.send_goal(ExecutePlan, 'execute_plan', LONG, feedback=callback)
             assert feedback.wait_count(3)
             code = process.stop(sig)
             count = len(feedback.snapshot())
             assert stream.wait_for(lambda ms: len(ms) >= count + 1 and not any(ms[-1].data),
-                                   TIMEOUT), rows(stream)[-3:]
-            sent = rows(stream)
+                                   TIMEOUT), rows(stream.snapshot())[-3:]
+            sent = rows(stream.snapshot())
         stderr = process.stderr()
         assert code == 0, stderr
         assert 'Traceback' not in stderr

@@ -26,6 +26,7 @@ from qeelgs_ros.params import load_model
 from rclpy.qos import qos_profile_system_default
 import scipy.linalg
 from std_msgs.msg import Float64MultiArray
+from support.command_fence import before_fence, command_stream, fence_command, prime, Stream
 from support.isolation import ros_env
 from support.ros_harness import node_command, NodeProcess, PLANAR, RosClient, STARTUP_TIMEOUT
 from trajectory_msgs.msg import JointTrajectory
@@ -65,35 +66,19 @@ def plan_of(**kwargs):
     return Solver(load_model(PLANAR)).plan(**kwargs)
 
 
-#: A goal whose first command differs from every command of the goals under test.
-FENCE = ExecutePlan.Goal(p1=0.8, p0=0.7)
+FIRST = fence_command(PLANAR)
+
+
+def fence_streams(trajectory, forward):
+    """The fence on each controller's topic; a cancelled fence ends with a one-point trajectory."""
+    return [Stream(trajectory, lambda msg: list(msg.points[0].velocities) == FIRST,
+                   lambda msg: len(msg.points) == 1),
+            command_stream(forward, FIRST)]
 
 
 def before_a_fence(client, trajectory, forward):
-    """
-    Return what each controller got before a fence goal's first message.
-
-    One reliable writer per topic delivers in order, so the fence's trajectory
-    and its first command come after everything the goals before it published;
-    the fence is then cancelled.
-    """
-    first = list(plan_of(p1=0.8, p0=0.7).u[0])
-
-    def starts_trajectory(msg):
-        return list(msg.points[0].velocities) == first
-
-    def starts_commands(msg):
-        return list(msg.data) == first
-    handle = client.send_goal(ExecutePlan, 'execute_plan', FENCE)
-    try:
-        assert forward.wait_for(lambda ms: any(map(starts_commands, ms)))
-        assert trajectory.wait_for(lambda ms: any(map(starts_trajectory, ms)))
-    finally:
-        client.cancel(handle)
-        client.result(handle)
-    plans, sent = trajectory.snapshot(), forward.snapshot()
-    return (plans[:[starts_trajectory(m) for m in plans].index(True)],
-            sent[:[starts_commands(m) for m in sent].index(True)])
+    """Return what each controller got before a fence goal's first message."""
+    return before_fence(client, fence_streams(trajectory, forward))
 
 
 def joint_trajectory_controller_accepts(msg, joints):
@@ -122,6 +107,7 @@ def controllers(client):
     trajectory = client.collect(JointTrajectory, TRAJECTORY_TOPIC, qos_profile_system_default)
     forward = client.collect(Float64MultiArray, COMMAND_TOPIC, qos_profile_system_default)
     assert trajectory.wait_matched() and forward.wait_matched()
+    prime(client, fence_streams(trajectory, forward))
     yield trajectory, forward
     client.drop(trajectory)
     client.drop(forward)

@@ -19,6 +19,7 @@ from qeelgs_ros.params import load_model
 from qeelgs_ros.validation import validate_quick
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
+from support.command_fence import before_fence, command_stream, fence_command, prime
 from support.ros_harness import Collector, DRONE, NodeProcess, RosClient, TIMEOUT, wait_future
 
 pytestmark = pytest.mark.ros
@@ -27,15 +28,14 @@ LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 COMMANDS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 
-#: A goal whose first command differs from every command of the goals under test.
-FENCE = ExecutePlan.Goal(p1=0.8, p0=0.7)
-FENCE_PLAN = Solver(load_model(DRONE)).plan(p1=0.8, p0=0.7)
+FIRST = fence_command(DRONE)
 
 
 @pytest.fixture
 def commands(client):
     collector = client.collect(Float64MultiArray, '/qeelgs/control_command', COMMANDS)
-    assert collector.wait_matched()  # before a goal starts streaming
+    assert collector.wait_matched()
+    prime(client, [command_stream(collector, FIRST)])  # the writer reaches it before a goal
     yield collector
     client.drop(collector)
 
@@ -102,17 +102,9 @@ def test_cancel_stops_within_one_step(client, commands):
     assert result.steps_published < 50
     count = result.steps_published + 1  # and the final command
     assert commands.wait_count(count)
-    # Nothing more may come: a fence goal's first command is published after anything the
-    # cancelled goal sent, and one reliable writer delivers in order.
-    first = list(FENCE_PLAN.u[0])
-    fence = client.send_goal(ExecutePlan, 'execute_plan', FENCE)
-    try:
-        assert commands.wait_for(lambda ms: any(list(m.data) == first for m in ms[count:]))
-    finally:
-        client.cancel(fence)
-        client.result(fence)
-    sent = [list(m.data) for m in commands.snapshot()]
-    assert sent[count] == first
+    # Nothing more may come: everything before the fence is what the cancelled goal sent.
+    [sent] = before_fence(client, [command_stream(commands, FIRST)])
+    assert len(sent) == count
 
 
 def test_queries_are_answered_while_a_plan_runs(client):

@@ -203,13 +203,23 @@ class Collector:
         return self.wait_for(lambda messages: len(messages) >= count, timeout)
 
     def wait_matched(self, count=1, timeout=TIMEOUT):
-        """Wait until the subscription is matched to ``count`` publishers; return whether it is."""
+        """
+        Wait until the subscription sees ``count`` publishers; return whether it does.
+
+        The publishers' writers may reach it only later (:mod:`support.command_fence`).
+        """
         deadline = time.monotonic() + timeout
         while self.subscription.get_publisher_count() < count:
             if time.monotonic() > deadline:
                 return False
             time.sleep(0.01)
         return True
+
+    def clear(self):
+        """Forget the messages received so far."""
+        with self._condition:
+            self.messages.clear()
+            self.infos.clear()
 
     def snapshot(self):
         """Return a copy of the messages received so far."""
