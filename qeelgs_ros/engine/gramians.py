@@ -29,6 +29,7 @@ error (``docs/engine.md``).
 """
 
 from dataclasses import dataclass
+from functools import cached_property
 import math
 from typing import Optional
 
@@ -53,6 +54,10 @@ _TAYLOR_TERMS = next(j for j in range(1, 60)
                      if BASE_NORM ** j / math.factorial(j) < 1e-4 * _EPS)
 #: Block size of the triangular-pentagonal QR.
 _QR_BLOCK = 32
+# The BLAS and LAPACK routines of the doublings, looked up once.
+_trmm = scipy.linalg.blas.dtrmm
+_tpqrt = scipy.linalg.lapack.dtpqrt
+_geqrf = scipy.linalg.lapack.dgeqrf
 
 
 def _jitter(array, generator):
@@ -62,9 +67,18 @@ def _jitter(array, generator):
     return array * (1.0 + _EPS * generator.standard_normal(array.shape))
 
 
+def _row_squares(matrix):
+    return np.einsum('ij,ij->i', matrix, matrix) if matrix.size else np.zeros(matrix.shape[0])
+
+
 def _row_norms(matrix):
-    return np.sqrt(np.einsum('ij,ij->i', matrix, matrix)) if matrix.size else (
-        np.zeros(matrix.shape[0]))
+    return np.sqrt(_row_squares(matrix))
+
+
+def _norm(array):
+    """Return the 2-norm (Frobenius for a matrix): ``numpy.linalg.norm``'s sum, less overhead."""
+    flat = array.ravel(order='K')
+    return math.sqrt(float(flat.dot(flat)))
 
 
 @dataclass(frozen=True)
@@ -175,7 +189,7 @@ def _compress(root, row_error, shared_error=None, generator=None, rows=None):
     if width <= n:
         return Factor(root=root, row_error=row_error, shared_error=shared_error)
     # LAPACK's Householder QR of root^T; R is its upper triangle (n x n, width > n).
-    packed = scipy.linalg.lapack.dgeqrf(root.T)[0]
+    packed = _geqrf(root.T)[0]
     upper = _jitter(np.triu(packed[:n]), generator)
     if rows is None:
         rows = _row_norms(root)
@@ -190,39 +204,59 @@ class _Transition:
     Componentwise, ``|dP| <= e |P|`` (keeps exact zeros and the structure of
     triangular and nilpotent plants); in norm, ``||dP||_F <= d`` (stays small where
     P contracts, however many squarings).  Each product uses the smaller.
+    ``|P|``, its row norms and ``||P||_F`` are formed on first use (the last power
+    of a doubling is only read as a matrix).
     """
 
     def __init__(self, matrix, relative_error, absolute_error):
         self.matrix = matrix
-        self.absolute = np.abs(matrix)
         self.relative_error = relative_error
         self.absolute_error = absolute_error
-        self.norm = float(np.linalg.norm(matrix))
-        self.row_norms = _row_norms(matrix)
+
+    @cached_property
+    def absolute(self):
+        """``|P|``."""
+        return np.abs(self.matrix)
+
+    @cached_property
+    def norm(self):
+        """``||P||_F``."""
+        return _norm(self.matrix)
+
+    @cached_property
+    def row_norms(self):
+        """Row 2-norms of P."""
+        return _row_norms(self.matrix)
 
     @classmethod
     def of(cls, matrix):
         """Return a transition computed to rounding (one eps, componentwise and in norm)."""
-        return cls(matrix, _EPS, _EPS * float(np.linalg.norm(matrix)))
+        norm = _norm(matrix)
+        transition = cls(matrix, _EPS, _EPS * norm)
+        transition.norm = norm
+        return transition
 
     def apply(self, factor, generator=None):
         """Return ``P root`` and its row errors (``generator``: jitter the product)."""
+        return self._apply(factor, _row_squares(factor.root), generator)
+
+    def _apply(self, factor, squares, generator):
+        """:meth:`apply` with the squared row norms of ``factor.root`` given."""
         if factor.lower:
             # (P L)^T = L^T P^T with L^T upper triangular: half the flops of a product.
-            product = scipy.linalg.blas.dtrmm(1.0, factor.root.T, self.matrix.T).T
+            product = _trmm(1.0, factor.root.T, self.matrix.T).T
         else:
             product = self.matrix @ factor.root
         product = _jitter(product, generator)
-        rows = _row_norms(factor.root)
-        spread = self.absolute @ rows
-        own = np.minimum(self.relative_error * spread,
-                         self.absolute_error * float(np.linalg.norm(rows)))
-        carried = np.minimum(self.absolute @ factor.row_error,
-                             self.row_norms * float(np.linalg.norm(factor.row_error)))
-        rounding = _EPS * np.minimum(spread, self.row_norms * float(np.linalg.norm(rows)))
+        rows = np.sqrt(squares)
+        absolute, row_norms = self.absolute, self.row_norms
+        spread = absolute @ rows
+        length = _norm(rows)
+        own = np.minimum(self.relative_error * spread, self.absolute_error * length)
+        carried = np.minimum(absolute @ factor.row_error, row_norms * _norm(factor.row_error))
+        rounding = _EPS * np.minimum(spread, row_norms * length)
         shared = own if factor.shared_error is None else np.hypot(own, np.minimum(
-            self.absolute @ factor.shared_error,
-            self.row_norms * float(np.linalg.norm(factor.shared_error))))
+            absolute @ factor.shared_error, row_norms * _norm(factor.shared_error)))
         # Independent rounding sources add in quadrature.
         return Factor(root=product, row_error=np.sqrt(carried ** 2 + own ** 2 + rounding ** 2),
                       shared_error=shared)
@@ -237,28 +271,54 @@ class _Transition:
                            + _EPS * self.norm * other.norm)
 
 
-def _join(first, second, generator=None):
-    """Compress ``[first, second]``: the factor of the sum of the two Gramians."""
+def _summed_errors(first, second):
+    """Return the row errors and the shared errors of the sum of two Gramians."""
     error = np.sqrt(first.row_error ** 2 + second.row_error ** 2)
     parts = [part for part in (first.shared_error, second.shared_error) if part is not None]
-    shared = np.sqrt(sum(part ** 2 for part in parts)) if parts else None
+    if not parts:
+        return error, None
+    squares = parts[0] ** 2
+    return error, np.sqrt(squares + parts[1] ** 2 if len(parts) == 2 else squares)
+
+
+def _join(first, second, generator=None):
+    """Compress ``[first, second]``: the factor of the sum of the two Gramians."""
+    error, shared = _summed_errors(first, second)
     if first.lower:
         return _triangle_compress(first.root, second.root, error, shared, generator)
     return _compress(np.concatenate([first.root, second.root], axis=1), error, shared,
                      generator)
 
 
-def _triangle_compress(lower, block, row_error, shared_error, generator=None):
+def _doubled(gram, step, generator=None):
+    """Return the factor of ``G + P G P^T`` (``P = step``): ``_join(gram, step.apply(gram))``."""
+    if not gram.lower:
+        return _join(gram, step.apply(gram, generator), generator)
+    # The row norms of the triangle serve the product's error bound and the compression.
+    squares = _row_squares(gram.root)
+    image = step._apply(gram, squares, generator)
+    error, shared = _summed_errors(gram, image)
+    return _triangle_compress(gram.root, image.root, error, shared, generator, squares)
+
+
+def _triangle_compress(lower, block, row_error, shared_error, generator=None, squares=None):
     """
     Return the factor of ``lower lower^T + block block^T`` for a lower triangle.
 
     The QR of ``[lower^T; block^T]`` is LAPACK's triangular-pentagonal one
-    (``dtpqrt``), which leaves the triangle's zeros alone.
+    (``dtpqrt``), which leaves the triangle's zeros alone: only the upper triangle
+    of ``lower^T`` is read and written, so R comes back with zeros below its
+    diagonal.  ``squares`` are the squared row norms of ``lower`` when the caller
+    has them.
     """
     n = lower.shape[0]
-    upper = scipy.linalg.lapack.dtpqrt(0, max(1, min(n, _QR_BLOCK)), lower.T, block.T)[0]
-    rows = np.sqrt(np.einsum('ij,ij->i', lower, lower) + np.einsum('ij,ij->i', block, block))
-    return Factor(root=_jitter(np.triu(upper), generator).T,
+    upper = _tpqrt(0, max(1, min(n, _QR_BLOCK)), lower.T, block.T)[0]
+    if squares is None:
+        squares = np.einsum('ij,ij->i', lower, lower)
+    rows = np.sqrt(squares + np.einsum('ij,ij->i', block, block))
+    # A C-ordered R (as np.triu would give), so that the factor's layout, and with it the
+    # order of every later row sum, is that of a compression by dgeqrf.
+    return Factor(root=np.ascontiguousarray(_jitter(upper, generator)).T,
                   row_error=np.hypot(row_error, _EPS * rows), shared_error=shared_error,
                   lower=True)
 
@@ -294,8 +354,8 @@ def _base_factors(A, factors, tau, generator=None):
     offset = 0
     for index, (factor, size) in enumerate(zip(factors, widths)):
         # Componentwise through |A|, or in norm (||e^{As}||_1 <= e^{BASE_NORM}): the smaller.
-        propagated = np.minimum(carried[:, 2 * index], math.exp(BASE_NORM) * float(
-            np.linalg.norm(factor.row_error)))
+        propagated = np.minimum(carried[:, 2 * index],
+                                math.exp(BASE_NORM) * _norm(factor.row_error))
         rounding = _EPS * carried[:, 2 * index + 1]
         error = math.sqrt(tau) * (propagated + rounding)
         block = blocks[:, :, offset:offset + size].reshape(n, len(_NODES) * size)
@@ -338,8 +398,7 @@ def gramian_factors(A, factors, horizon, perturbation=None):
         step = _Transition.of(_jitter(scipy.linalg.expm(A * tau), perturbation))
         grams = _base_factors(A, list(factors), tau, perturbation) if factors else []
         for _ in range(count):
-            grams = [_join(gram, step.apply(gram, perturbation), perturbation)
-                     for gram in grams]
+            grams = [_doubled(gram, step, perturbation) for gram in grams]
             step = step.times(step)
             if perturbation is not None:
                 step = _Transition.of(_jitter(step.matrix, perturbation))
@@ -378,7 +437,7 @@ def discrete_gramian_factors(F, factors, steps):
         power = one
         grams = list(factors)
         for bit in bin(int(steps))[3:]:
-            grams = [_join(gram, power.apply(gram)) for gram in grams]
+            grams = [_doubled(gram, power) for gram in grams]
             power = power.times(power)
             if bit == '1':
                 grams = [_join(base, one.apply(gram)) for base, gram in zip(factors, grams)]
