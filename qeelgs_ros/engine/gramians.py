@@ -29,7 +29,6 @@ error (``docs/engine.md``).
 """
 
 from dataclasses import dataclass
-from functools import cached_property
 import math
 from typing import Optional
 
@@ -208,33 +207,39 @@ class _Transition:
     of a doubling is only read as a matrix).
     """
 
-    def __init__(self, matrix, relative_error, absolute_error):
+    def __init__(self, matrix, relative_error, absolute_error, norm=None):
         self.matrix = matrix
         self.relative_error = relative_error
         self.absolute_error = absolute_error
+        self._norm = norm
+        self._absolute = self._row_norms = None
 
-    @cached_property
+    @property
     def absolute(self):
         """``|P|``."""
-        return np.abs(self.matrix)
+        if self._absolute is None:
+            self._absolute = np.abs(self.matrix)
+        return self._absolute
 
-    @cached_property
+    @property
     def norm(self):
         """``||P||_F``."""
-        return _norm(self.matrix)
+        if self._norm is None:
+            self._norm = _norm(self.matrix)
+        return self._norm
 
-    @cached_property
+    @property
     def row_norms(self):
         """Row 2-norms of P."""
-        return _row_norms(self.matrix)
+        if self._row_norms is None:
+            self._row_norms = _row_norms(self.matrix)
+        return self._row_norms
 
     @classmethod
     def of(cls, matrix):
         """Return a transition computed to rounding (one eps, componentwise and in norm)."""
         norm = _norm(matrix)
-        transition = cls(matrix, _EPS, _EPS * norm)
-        transition.norm = norm
-        return transition
+        return cls(matrix, _EPS, _EPS * norm, norm)
 
     def apply(self, factor, generator=None):
         """Return ``P root`` and its row errors (``generator``: jitter the product)."""
