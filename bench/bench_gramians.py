@@ -10,7 +10,10 @@ compressions; what ``GramianCache`` computes), the dense wrapper
 * the paper's method (``bench/paper_method.py``: one block exponential per
   Gramian, then a solve against ``e^{-A^T T}``), and
 * the floor: a single ``scipy.linalg.expm`` of the 2n x 2n Van Loan block of
-  the same plant, timed in the same run,
+  the same plant, timed in the same run.  It yields ``e^{A T}`` and one
+  Gramian (the block of Sigma); the factored Gramians give both ``V_T`` and
+  ``W_c^M`` with their row error bounds, so the like-for-like floor of what the
+  solver needs, two such exponentials (one per weight), is timed beside it,
 
 on random stable plants with ``||A||_2 T = 10``.
 
@@ -87,12 +90,14 @@ def _timing_row(n, reps, budget):
     factors = [noise_factor(Sigma), effort.root]
     model = Model.create(A=A, B=B, Sigma=Sigma, horizon=HORIZON, w=np.ones(n))
     block = van_loan_block(A, Sigma, HORIZON)
+    effort_block = van_loan_block(A, effort.gram_weight, HORIZON)
     fns = {
         'factored': lambda: gramian_factors(A, factors, HORIZON),
         'ours': lambda: gramians(A, weights, HORIZON),
         'ours_cache': lambda: GramianCache(model).horizon(HORIZON),
         'paper': lambda: paper_gramians(A, weights, HORIZON),
         'floor': lambda: scipy.linalg.expm(block),
+        'floor_both': lambda: (scipy.linalg.expm(block), scipy.linalg.expm(effort_block)),
     }
     timing = common.interleaved(fns, reps, budget=budget)
     _, (V, W) = gramians(A, weights, HORIZON)
@@ -105,6 +110,7 @@ def _timing_row(n, reps, budget):
         'doublings': _doublings(A, HORIZON),
         'time_s': timing,
         'ratio_factored_floor': common.ratio(timing['factored'], timing['floor']),
+        'ratio_factored_floor_both': common.ratio(timing['factored'], timing['floor_both']),
         'ratio_ours_floor': common.ratio(timing['ours'], timing['floor']),
         'ratio_ours_cache_floor': common.ratio(timing['ours_cache'], timing['floor']),
         'ratio_paper_floor': common.ratio(timing['paper'], timing['floor']),
@@ -414,7 +420,9 @@ def render(section, docs_dir):
     lines = ['Both Gramians of one plant at once, on random stable plants with '
              f"‖A‖₂T = {cfg['norm2_horizon']:g} (m = {cfg['inputs']}, T = {cfg['horizon']:g} s). "
              '*floor* is one `scipy.linalg.expm` of the '
-             "2n x 2n Van Loan block of the same plant; *paper's method* is the re-implementation "
+             "2n x 2n Van Loan block of the same plant (e^{AT} and one Gramian); *floor, both* two "
+             'of them, one per weight, the like-for-like floor of V_T and W_c^M that the solver '
+             "needs; *paper's method* is the re-implementation "
              'in `bench/paper_method.py` (one expm per Gramian, then a solve against '
              'e^{-A^T T}). Ratios are per repetition (interleaved timing), median (min–max); '
              'absolute times are listed beside them for this machine and run only.', '']
@@ -427,13 +435,17 @@ def render(section, docs_dir):
                      common.fmt_summary(t['ours']),
                      common.fmt_summary(t['ours_cache']), common.fmt_summary(t['paper']),
                      common.fmt_summary(t['floor']),
+                     common.fmt_summary(t['floor_both']) if 'floor_both' in t else '–',
                      (common.fmt_ratio(row['ratio_factored_floor'])
                       if 'ratio_factored_floor' in row else '–'),
+                     (common.fmt_ratio(row['ratio_factored_floor_both'])
+                      if 'ratio_factored_floor_both' in row else '–'),
                      common.fmt_ratio(row['ratio_ours_floor']),
                      common.fmt_ratio(row['ratio_paper_floor']),
                      common.fmt_ratio(row['ratio_paper_ours']), row['reps']])
     lines += common.md_table(['n', 'doublings', 'factored', 'dense', 'GramianCache', "paper's",
-                              'floor (1 expm)', 'factored / floor', 'dense / floor',
+                              'floor (1 expm)', 'floor, both (2 expm)', 'factored / floor',
+                              'factored / floor, both', 'dense / floor',
                               "paper's / floor", "paper's / dense", 'reps'], rows)
     single = section.get('timing_single_thread') or []
     if single:

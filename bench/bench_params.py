@@ -106,7 +106,9 @@ def _startup(reps):
     timing = common.interleaved({'qeelgs_energy': _run(energy), 'imports': _run(imports)},
                                 reps, numbers={'qeelgs_energy': 1, 'imports': 1})
     return {'time_s': timing, 'ratio': common.ratio(timing['qeelgs_energy'], timing['imports']),
-            'command': ' '.join(['qeelgs'] + energy[len(_command()):])}
+            'command': ' '.join(['qeelgs'] + energy[len(_command()):]),
+            # Without bytecode caching the package's own modules are compiled on every start.
+            'no_bytecode_cache': bool(os.environ.get('PYTHONDONTWRITEBYTECODE'))}
 
 
 def _large_file(path, n, reps):
@@ -141,7 +143,7 @@ def run(quick=False, figures=None):
             rows.append(_parse_row(path, n, reps if n <= 200 else 2, 20.0 if quick else 240.0))
             if n == LARGE_N:
                 large = _large_file(path, n, 2)
-    startup = _startup(reps)
+    startup = _startup(3 * reps)
     speedups = [row['speedup']['median'] for row in rows]
     targets = [
         common.target('parse_speedup', 'pure-Python loader / read_document parse time, worst n',
@@ -187,7 +189,10 @@ def render(section, docs_dir):
               f"{common.fmt_summary(startup['time_s']['qeelgs_energy'])} against "
               '`python -c "import numpy, scipy.linalg"` '
               f"{common.fmt_summary(startup['time_s']['imports'])}: "
-              f"{common.fmt_ratio(startup['ratio'])} (goal <= {STARTUP_RATIO:g}x)."]
+              f"{common.fmt_ratio(startup['ratio'])} (goal <= {STARTUP_RATIO:g}x)."
+              + (' PYTHONDONTWRITEBYTECODE was set in this run: the package compiled its '
+                 'modules from source on every start (numpy and scipy load their installed '
+                 'bytecode).' if startup.get('no_bytecode_cache') else '')]
     large = section.get('large_file')
     if large:
         lines += ['', f"Large file: `{large['command']}` "
