@@ -420,9 +420,9 @@ def render(section, docs_dir):
     lines = ['Both Gramians of one plant at once, on random stable plants with '
              f"‖A‖₂T = {cfg['norm2_horizon']:g} (m = {cfg['inputs']}, T = {cfg['horizon']:g} s). "
              '*floor* is one `scipy.linalg.expm` of the '
-             "2n x 2n Van Loan block of the same plant (e^{AT} and one Gramian); *floor, both* two "
-             'of them, one per weight, the like-for-like floor of V_T and W_c^M that the solver '
-             "needs; *paper's method* is the re-implementation "
+             '2n x 2n Van Loan block of the same plant (e^{AT} and one Gramian); *floor, both* '
+             'two of them, one per weight, the like-for-like floor of V_T and W_c^M that the '
+             "solver needs; *paper's method* is the re-implementation "
              'in `bench/paper_method.py` (one expm per Gramian, then a solve against '
              'e^{-A^T T}). Ratios are per repetition (interleaved timing), median (min–max); '
              'absolute times are listed beside them for this machine and run only.', '']

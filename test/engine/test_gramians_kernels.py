@@ -10,9 +10,9 @@ its product, ``numpy.linalg.norm``, ``np.triu``), to the last bit.
 
 import numpy as np
 import pytest
-
 from qeelgs_ros.engine import gramians
 from qeelgs_ros.engine.gramians import _doubled, _join, _norm, _Transition, Factor
+import scipy.linalg
 
 
 def _same(first, second):
@@ -38,7 +38,7 @@ def _plant(n, seed):
 def test_a_doubling_is_the_join_of_the_factor_and_its_product(n, seed):
     A, weight = _plant(n, seed)
     tau, count = gramians._base_interval(A, 8.0)
-    step = _Transition.of(np.asarray(__import__('scipy.linalg').linalg.expm(A * tau)))
+    step = _Transition.of(scipy.linalg.expm(A * tau))
     gram = gramians._base_factors(A, [weight], tau)[0]
     reference = gram
     for _ in range(max(count, 4)):
@@ -50,7 +50,7 @@ def test_a_doubling_is_the_join_of_the_factor_and_its_product(n, seed):
 
 @pytest.mark.parametrize('seed', range(4))
 def test_compressed_factors_are_exactly_lower_triangular(seed):
-    """dtpqrt leaves the zeros below R's diagonal: the factor needs no np.triu."""
+    """Compressions keep exact zeros above the diagonal: dtpqrt leaves the rest of R alone."""
     A, weight = _plant(12, seed)
     _, (gram,) = gramians.gramian_factors(A, [weight], 50.0)
     assert gram.lower
