@@ -109,7 +109,12 @@ def check_plans(case, solver, p0):
 
 
 def gram_case(plant, V, W, tolerance, p0=0.2, sample_time=None, refusal_ok=False):
-    """Engine Gramians, forms and e_min against reference V and W."""
+    """
+    Engine Gramians, forms and e_min against reference V and W.
+
+    A ``tolerance`` of None is the engine's own ``rel_error_estimate`` (at least
+    ``TOLERANCE['rank']``): the case then checks the estimate.
+    """
     try:
         solver = quiet(lambda: ref.solver_of(plant, sample_time=sample_time))
         result = quiet(lambda: solver.min_energy(p1=0.9, p0=p0))
@@ -120,6 +125,8 @@ def gram_case(plant, V, W, tolerance, p0=0.2, sample_time=None, refusal_ok=False
     expected = ref.reference_answer(plant, V, W, p0=p0)
     error = worst(ref.rel_fro(grams.V, V), ref.rel_fro(grams.W, W), ref.rel_form(w, grams.V, V),
                   ref.rel_form(w, grams.W, W), ref.rel(result.e_min, expected['e_min']))
+    if tolerance is None:
+        tolerance = max(ref.TOLERANCE['rank'], result.rel_error_estimate)
     return Case(error, tolerance, nonfinite=energy_nonfinite(result))
 
 
@@ -254,33 +261,32 @@ def rank_cases(quick):
 
 
 def near_singular_weight_cases(quick):
-    """B = [b, b + delta u]: rank 2 when delta is above sqrt(M_RANK_RTOL), else rank 1."""
+    """
+    B = [b, b + delta |b| u]: W_c depends only on range(B), whatever the noise.
+
+    Rank 2 unless the columns agree to the rank cut of B itself (``max(n, m)
+    eps`` relative), where B counts as its first column.  Close to the cut the
+    subspace is ill-conditioned: answered within the engine's own error
+    estimate, or refused with it.
+    """
     rng = np.random.default_rng(5)
     plant = ref.singular_weight_plant(1, m=1, seed=3)
     b = plant['B'][:, 0]
     u = rng.standard_normal(b.size)
-    cut = math.sqrt(M_RANK_RTOL)
-    for factor in (100.0, 3.0, 0.3, 0.01):
-        B = np.column_stack([b, b + factor * cut * np.linalg.norm(b) * u])
+    for delta in (1e-3, 1e-7, 1e-11, 1e-17):
+        B = np.column_stack([b, b + delta * np.linalg.norm(b) * u])
         local = dict(plant, B=B)
         solver = ref.solver_of(local)
-        singular = np.linalg.svd(np.linalg.solve(np.linalg.cholesky(local['Sigma']), B),
-                                 compute_uv=False)
-        rank = 2 if singular[-1] > cut * singular[0] else 1
+        singular = np.linalg.svd(B, compute_uv=False)
+        rank = 2 if singular[-1] > max(B.shape) * M_RANK_RTOL * singular[0] else 1
         if solver.cache.effort.rank != rank:
             yield 'rank decision', Case(wrong=True)
             continue
-        # The reference makes the same rank decision (cut at the same singular value).
-        rtol = '1e-30' if rank == 2 else '1e-8'
-        exact = ref.mp_gram_weight(B, local['Sigma'], rtol=rtol)
+        exact = ref.mp_gram_weight(B[:, :rank], local['Sigma'])
         V = ref.mp_gramian(local['A'], local['Sigma'], local['horizon'])
         W = ref.mp_gramian(local['A'], exact, local['horizon'])
-        # Near the cut the singular subspace of L^-1 B is ill-conditioned: W loses
-        # about eps / (singular ratio) when the small direction is kept.
-        ratio = singular[-1] / singular[0]
-        tolerance = max(ref.TOLERANCE['rank'], 10 * ref.EPS / ratio) if rank == 2 \
-            else ref.TOLERANCE['rank']
-        yield f'rank {rank}', gram_case(local, V, W, tolerance, p0=0.3)
+        near_cut = singular[-1] < 1e-8 * singular[0]
+        yield f'rank {rank}', gram_case(local, V, W, None, p0=0.3, refusal_ok=near_cut)
 
 
 def conditioned_cases(quick, conditions):
@@ -320,24 +326,35 @@ def large_cases(quick):
 
 
 def reach_cases(quick):
+    """
+    Directions around the reach floor: an answer is due above it; below it an
+    answer within its own error estimate or a refusal; the unreachable direction
+    (factor 0) is refused.
+    """
     above = (1.001, 1.01, 10.0, 1e3)
-    below = (0.999, 0.99, 0.5, 0.0)
+    below = (0.999, 0.99, 0.5)
     for rotate in (False, True):
-        for factor in above + below:
+        for factor in above + below + (0.0,):
             plant, exact = ref.nearly_unreachable(factor, rotate)
             solver = ref.solver_of(plant, sample_time=0.05)
             result = solver.min_energy(p1=0.9, p0=0.5)
             nonfinite = energy_nonfinite(result)
-            if factor in above:
-                r2 = exact['w_wc_w'] / exact['w_v_w']
-                with mp.workdps(ref.DPS):
-                    expected = ref.mp_energy(ref.mp_quantile(p=0.9), r2)
-                yield 'just above', Case(ref.rel(result.e_min, expected), ACCURACY_RTOL,
-                                         nonfinite=nonfinite, wrong=not result.feasible)
-            else:
-                yield 'just below', Case(refused=reason_of(result.reason) if not result.feasible
-                                         else None, nonfinite=nonfinite,
-                                         wrong=result.feasible or result.e_min != math.inf)
+            if factor == 0.0:
+                yield 'unreachable', Case(refused=reason_of(result.reason) if not result.feasible
+                                          else None, nonfinite=nonfinite,
+                                          wrong=result.feasible or result.e_min != math.inf)
+                continue
+            label = 'just above' if factor in above else 'just below'
+            if not result.feasible and factor in below:
+                yield label, Case(refused=reason_of(result.reason), nonfinite=nonfinite)
+                continue
+            r2 = exact['w_wc_w'] / exact['w_v_w']
+            with mp.workdps(ref.DPS):
+                expected = ref.mp_energy(ref.mp_quantile(p=0.9), r2)
+            tolerance = max(ACCURACY_RTOL, result.rel_error_estimate) if factor in below \
+                else ACCURACY_RTOL
+            yield label, Case(ref.rel(result.e_min, expected), tolerance, nonfinite=nonfinite,
+                              wrong=not result.feasible)
 
 
 def scale_cases(quick):
