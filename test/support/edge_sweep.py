@@ -327,9 +327,10 @@ def large_cases(quick):
 
 def reach_cases(quick):
     """
-    Directions around the reach floor: an answer is due above it; below it an
-    answer within its own error estimate or a refusal; the unreachable direction
-    (factor 0) is refused.
+    Directions around the reach floor, and the unreachable one (factor 0).
+
+    An answer is due above the floor; below it an answer within its own error
+    estimate, or a refusal; the unreachable direction is refused.
     """
     above = (1.001, 1.01, 10.0, 1e3)
     below = (0.999, 0.99, 0.5)
