@@ -29,8 +29,8 @@ import numpy as np
 from . import options
 from .offline import add_file, load_solver
 from .output import emit
-from .records import tidy_record
 from ..engine import ModelError
+from ..engine.records import tidy_record
 
 __all__ = ['policy', 'policy_rows', 'policy_table', 'register', 'tradeoff', 'tradeoff_record',
            'write_tradeoff_png']

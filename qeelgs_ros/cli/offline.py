@@ -9,8 +9,8 @@ answers with the same calls and the same ``max_plan_steps`` limit (the file's, o
 
 from . import options
 from .output import emit, write_csv
-from .records import energy_record, tidy_record
 from ..engine import ModelError, Solver
+from ..engine.records import energy_record, tidy_record
 from ..engine.results import FEEDBACK_ABSENT
 from ..params.model_parameters import model_from_parameters, plan_step_limit
 from ..params.parameter_file import load_parameter_file

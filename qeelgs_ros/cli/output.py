@@ -5,7 +5,7 @@ import json
 import math
 import sys
 
-from .records import sampled_note
+from ..engine.records import sampled_note
 
 TITLES = {
     'energy': 'Minimal energy (quantile-energy equality)',

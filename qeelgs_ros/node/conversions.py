@@ -25,9 +25,9 @@ import math
 
 import numpy as np
 
-from ..cli.records import SAMPLED_KEYS, tidy_record  # noqa: F401 - SAMPLED_KEYS re-exported
 from ..engine import ModelError
 from ..engine.feedback_tradeoff import TradeoffResult
+from ..engine.records import SAMPLED_KEYS, tidy_record  # noqa: F401 - SAMPLED_KEYS re-exported
 from ..engine.results import (EnergyResult, FEEDBACK_ABSENT, PlanResult, ProbabilityResult,
                               SnrResult)
 

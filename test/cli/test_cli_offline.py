@@ -10,8 +10,8 @@ from offline_runs import CONFIG, DRONE, run, run_json
 import pytest
 
 from qeelgs_ros.cli.main import main
-from qeelgs_ros.cli.records import FEEDBACK_KEYS, FEEDBACK_SAMPLED_KEYS
 from qeelgs_ros.engine import Solver
+from qeelgs_ros.engine.records import FEEDBACK_KEYS, FEEDBACK_SAMPLED_KEYS
 from qeelgs_ros.params import load_model
 
 

@@ -9,8 +9,8 @@ from qeelgs_interfaces.action import ExecutePlan
 from qeelgs_interfaces.msg import ControlTrajectory
 from qeelgs_interfaces.srv import ComputeMinEnergy, ComputeProbability, ComputeSnr, PlanTrajectory
 
-from qeelgs_ros.cli.records import tidy_record
 from qeelgs_ros.engine import ModelError, Solver
+from qeelgs_ros.engine.records import tidy_record
 from qeelgs_ros.node import conversions
 from qeelgs_ros.params import load_model
 

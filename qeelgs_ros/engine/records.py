@@ -1,8 +1,8 @@
 """
-The JSON record of a result: one function for ``qeelgs`` offline and ``qeelgs query``.
+The JSON record of a result: one function for ``qeelgs`` offline, ``qeelgs query`` and the node.
 
-Both commands print the same keys with the same values, so the two can be
-diffed: sampled-data keys without a value (no sample time configured) and an
+The offline and online commands print the same keys with the same values, so
+the two can be diffed: sampled-data keys without a value (no sample time configured) and an
 empty ``reason`` are left out.
 """
 
