@@ -15,9 +15,9 @@ the terminal halfspace event
 checks to the per-query overrides of a direction, horizon or sample time.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 import math
-from typing import Optional
+from typing import Any, Optional
 
 import numpy as np
 
@@ -114,6 +114,10 @@ class Model:
         Initial covariance (PSD), independent of the noise.
     sample_time : float or None
         ZOH sample time dt; ``horizon / dt`` is an integer.
+    schedule : Schedule
+        The plant in time: one segment for a constant plant, else the
+        segments of :meth:`from_schedule` (``A``, ``B``, ``Sigma``, ``R`` are then
+        the first segment's, ``horizon`` the sum of the durations).
 
     """
 
@@ -127,6 +131,20 @@ class Model:
     x0: np.ndarray
     P0: Optional[np.ndarray]
     sample_time: Optional[float]
+    _schedule: Any = field(default=None, repr=False)
+
+    @property
+    def schedule(self):
+        """Return the :class:`~qeelgs_ros.engine.schedule.Schedule` of the plant."""
+        if self._schedule is None:
+            from .schedule import Schedule  # the schedule module builds on this one
+            object.__setattr__(self, '_schedule', Schedule.from_model(self))
+        return self._schedule
+
+    @property
+    def segmented(self):
+        """Whether the plant is a schedule of segments (not one constant plant)."""
+        return self._schedule is not None and not self._schedule.constant_plant
 
     @property
     def state_dim(self):
@@ -198,6 +216,39 @@ class Model:
                    threshold=threshold, x0=_readonly(x0),
                    P0=None if P0 is None else _readonly(P0), sample_time=sample_time)
 
+    @classmethod
+    def from_schedule(cls, schedule, w, threshold=0.0, x0=None, P0=None, sample_time=None,
+                      horizon=None):
+        """
+        Validate the event, initial state and sample time of a schedule; return its Model.
+
+        Parameters
+        ----------
+        schedule : Schedule
+            The segments (validated by :meth:`Schedule.create`).
+        horizon : float, optional
+            When given (and nonzero), it must equal the sum of the durations.
+        w, threshold, x0, P0, sample_time
+            As in :meth:`create`; ``horizon / sample_time`` is an integer.
+
+        Raises
+        ------
+        ModelError
+            For the first invalid field, naming it and the reason.
+
+        """
+        from .schedule import Schedule
+        if horizon is not None:
+            horizon = as_scalar('horizon', horizon, positive=True)
+            if horizon != 0.0:
+                Schedule.create(schedule.segments, horizon)
+        first = schedule.segments[0]
+        model = cls.create(first.A, first.B, first.Sigma, schedule.horizon, w,
+                           threshold=threshold, x0=x0, P0=P0, R=first.R,
+                           sample_time=sample_time)
+        object.__setattr__(model, '_schedule', schedule)
+        return model
+
     @staticmethod
     def _state_dim(A, state_dim):
         if state_dim is not None:
@@ -219,21 +270,35 @@ class Model:
         return n
 
     def replace(self, **changes):
-        """Return a validated copy with some fields changed (same keywords as :meth:`create`)."""
-        fields = {'A': self.A, 'B': self.B, 'Sigma': self.Sigma, 'R': self.R,
-                  'horizon': self.horizon, 'w': self.w, 'threshold': self.threshold,
-                  'x0': self.x0, 'P0': self.P0, 'sample_time': self.sample_time}
+        """
+        Return a validated copy with some fields changed (same keywords as :meth:`create`).
+
+        A schedule's copy keeps its segments: its matrices cannot be changed here,
+        and a given horizon must equal the sum of the durations.
+        """
+        fields = {'w': self.w, 'threshold': self.threshold, 'x0': self.x0, 'P0': self.P0,
+                  'sample_time': self.sample_time}
+        if self.segmented:
+            for name in ('A', 'B', 'Sigma', 'R', 'state_dim'):
+                if name in changes:
+                    raise ModelError(f'system.{name}', 'a schedule takes its matrices from its '
+                                     'segments (system.<segment>.<field>)')
+            fields.update(changes)
+            return Model.from_schedule(self._schedule, **fields)
+        fields.update({'A': self.A, 'B': self.B, 'Sigma': self.Sigma, 'R': self.R,
+                       'horizon': self.horizon})
         fields.update(changes)
         return Model.create(**fields)
 
     def same_plant(self, other):
-        """Whether ``other`` has the same A, B, Sigma and R (so the same Gramians)."""
-        def same(x, y):
-            if x is None or y is None:
-                return x is None and y is None
-            return x.shape == y.shape and np.array_equal(x, y)
-        return (same(self.A, other.A) and same(self.B, other.B)
-                and same(self.Sigma, other.Sigma) and same(self.R, other.R))
+        """
+        Whether ``other`` has the same Gramians: the same schedule key (bitwise).
+
+        Two constant plants compare A, B, Sigma and R only (the horizon is a
+        query's); a new x0, w, threshold or sample time keeps the Gramians.
+        """
+        from .schedule import same_gramians
+        return same_gramians(self.schedule, other.schedule)
 
 
 def request_direction(model, w):

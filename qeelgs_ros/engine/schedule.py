@@ -13,7 +13,7 @@ dimensions, and the horizon is the sum of the durations.
 """
 
 from contextlib import contextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 import math
 import re
 
@@ -23,17 +23,46 @@ from .errors import ModelError
 from .feedback_memo import array_key
 from .model import Model, STEP_RTOL
 
-__all__ = ['MAX_SEGMENTS', 'Schedule', 'Segment', 'SEGMENT_NAME']
+__all__ = ['check_segment_name', 'MAX_SEGMENTS', 'RESERVED_NAMES', 'same_gramians', 'Schedule',
+           'ScheduleFeedbackError', 'Segment', 'SEGMENT_FIELDS', 'SEGMENT_NAME', 'segment_fields']
 
 #: Largest number of segments of a schedule.
 MAX_SEGMENTS = 1000
 #: A segment name: a parameter-name component (letters, digits, underscores).
 SEGMENT_NAME = re.compile(r'[A-Za-z][A-Za-z0-9_]*\Z')
 #: Names of the single-plant ``system`` fields, which a segment may not take.
-_RESERVED = frozenset({'A', 'B', 'Sigma', 'R', 'state_dim', 'segments', 'duration'})
+RESERVED_NAMES = frozenset({'A', 'B', 'Sigma', 'R', 'state_dim', 'segments', 'duration'})
+#: The parameters of one segment, ``system.<segment>.<field>``, in the order of the table.
+SEGMENT_FIELDS = ('duration', 'A', 'B', 'Sigma', 'R')
 #: The fields of :meth:`Model.create` and the segment fields they stand for.
 _FIELDS = {'system.A': 'A', 'system.B': 'B', 'system.Sigma': 'Sigma', 'system.R': 'R',
            'system.state_dim': 'state_dim', 'horizon': 'duration'}
+
+
+def check_segment_name(name):
+    """Refuse a segment name that is not a parameter-name component or is reserved."""
+    if not isinstance(name, str) or not SEGMENT_NAME.match(name):
+        raise ModelError('system.segments', f'segment name {name!r} is not a name of '
+                         'letters, digits and underscores starting with a letter')
+    if name in RESERVED_NAMES:
+        raise ModelError('system.segments', f'segment name {name!r} is reserved for a '
+                         f'field of system ({", ".join(sorted(RESERVED_NAMES))})')
+
+
+class ScheduleFeedbackError(ModelError):
+    """
+    The closed loop of a schedule of several segments is not computed.
+
+    The feedback reduction and its dynamic program take one constant plant;
+    the open-loop answers of a schedule stand, the closed-loop ones are absent
+    with this reason (never the figures of one segment for the whole horizon).
+    """
+
+    def __init__(self, schedule):
+        super().__init__('system.segments', (
+            f'the closed loop of a schedule of {len(schedule)} segments '
+            f'({", ".join(schedule.names)}) is not computed: the feedback reduction takes one '
+            'constant plant; the open-loop figures hold'))
 
 
 @contextmanager
@@ -94,12 +123,7 @@ class Segment:
             For the first invalid field, named ``system.<name>.<field>``.
 
         """
-        if not isinstance(name, str) or not SEGMENT_NAME.match(name):
-            raise ModelError('system.segments', f'segment name {name!r} is not a name of '
-                             'letters, digits and underscores starting with a letter')
-        if name in _RESERVED:
-            raise ModelError('system.segments', f'segment name {name!r} is reserved for a '
-                             f'field of system ({", ".join(sorted(_RESERVED))})')
+        check_segment_name(name)
         with segment_fields(name):
             # Model.create checks the matrices exactly as for a constant plant.
             n = Model._state_dim(A, state_dim)
@@ -109,8 +133,8 @@ class Segment:
 
     @classmethod
     def from_model(cls, model, name='plant'):
-        """Return the segment of a constant plant on its whole horizon."""
-        return cls.create(name, model.horizon, model.A, model.B, model.Sigma, model.R)
+        """Return the segment of a constant plant on its whole horizon (``model`` is its plant)."""
+        return cls(name=name, duration=model.horizon, plant=model)
 
     A = _plant_field('A', 'Return the drift matrix, shape (n, n).')
     B = _plant_field('B', 'Return the input matrix, shape (n, m).')
@@ -139,10 +163,15 @@ class Schedule:
     ----------
     segments : tuple of Segment
         In time order.
+    constant_plant : bool
+        The one-segment schedule of a constant plant (:meth:`from_model`): its
+        segment holds on any horizon, so a query may ask beyond its duration.
+        A schedule of segments ends at its horizon.
 
     """
 
     segments: tuple
+    constant_plant: bool = field(default=False, compare=False)
 
     @classmethod
     def create(cls, segments, horizon=None):
@@ -198,7 +227,7 @@ class Schedule:
     @classmethod
     def from_model(cls, model, name='plant'):
         """Return the one-segment schedule of a constant plant (the same Gramians)."""
-        return cls.create([Segment.from_model(model, name)])
+        return cls(segments=(Segment.from_model(model, name),), constant_plant=True)
 
     @property
     def horizon(self):
@@ -272,7 +301,9 @@ class Schedule:
         """
         total = self.horizon
         if not (isinstance(horizon, (int, float)) and 0.0 < horizon <= total * (1 + STEP_RTOL)):
-            raise ModelError('horizon', f'{horizon!r} is outside (0, {total!r}] of the schedule')
+            raise ModelError('horizon', (
+                f'{horizon!r} is outside (0, {total!r}]: the schedule ends at the sum of its '
+                'segment durations, and no plant is given beyond it'))
         if abs(horizon - total) <= STEP_RTOL * total:
             return self
         kept = []
@@ -282,3 +313,22 @@ class Schedule:
             kept.append(segment if start + segment.duration <= horizon
                         else segment.with_duration(horizon - start))
         return Schedule.create(kept)
+
+
+def same_gramians(first, second):
+    """
+    Whether two schedules have the same Gramians for every horizon they answer.
+
+    Two constant plants do when their A, B, Sigma and R are equal (the horizon
+    is a query's); schedules of segments when their :attr:`Schedule.key` is.
+    """
+    if first.constant_plant and second.constant_plant:
+        one, two = first.segments[0], second.segments[0]
+
+        def same(x, y):
+            if x is None or y is None:
+                return x is None and y is None
+            return x.shape == y.shape and np.array_equal(x, y)
+        return all(same(getattr(one, name), getattr(two, name))
+                   for name in ('A', 'B', 'Sigma', 'R'))
+    return first.constant_plant == second.constant_plant and first.key == second.key

@@ -44,6 +44,11 @@ class ScheduleControl:
     energy: float
     shift: float
 
+    @property
+    def horizon(self):
+        """Return T [s], the end of the last segment."""
+        return float(self.boundaries[-1])
+
     def at(self, times):
         """
         Evaluate ``u*(t)`` for times in ``[0, T]`` (at a boundary, the later segment's value).
@@ -68,9 +73,9 @@ class ScheduleControl:
         return out
 
 
-def schedule_control(grams, cache, w, beta):
+def schedule_control(grams, cache, w, beta, horizon=None):
     """
-    Return the :class:`ScheduleControl` of gain beta for direction w on the whole schedule.
+    Return the :class:`ScheduleControl` of gain beta for direction w on ``[0, horizon]``.
 
     Parameters
     ----------
@@ -82,9 +87,14 @@ def schedule_control(grams, cache, w, beta):
         Event normal.
     beta : float
         Gain of the filter (``z_gap sqrt(v) / (w^T W_c w)`` for the optimum).
+    horizon : float, optional
+        T [s]; the schedule's by default, else the schedule cut there (``grams``
+        are then the cut schedule's).
 
     """
     schedule = cache.schedule
+    if horizon is not None:
+        schedule = schedule.until(horizon)
     boundaries = schedule.boundaries
     transitions = [part.transition for part in cache.segment_horizons(schedule.horizon)]
     seeds = [np.asarray(w, dtype=float)]
@@ -101,7 +111,7 @@ def schedule_control(grams, cache, w, beta):
                            energy=0.5 * beta * beta * w_wc_w, shift=beta * w_wc_w)
 
 
-def sampled_zoh_sequence(sampled, w, shift, w_gram_w, metric='zoh'):
+def sampled_zoh_sequence(sampled, w, shift, w_gram_w, metric='zoh', exact_weights=None):
     """
     Return the optimal ZOH sequence of the time-varying chain reaching a terminal mean shift.
 
@@ -121,6 +131,10 @@ def sampled_zoh_sequence(sampled, w, shift, w_gram_w, metric='zoh'):
         ``w^T W w`` of the metric's Gramian.
     metric : {'zoh', 'discrete'}
         The energy the sequence minimizes.
+    exact_weights : sequence of (ndarray or None), optional
+        Per segment, an effort weight given exactly (an ill-conditioned ``R``):
+        the ``zoh`` energy of a run inside that segment is then summed from it
+        (:func:`~qeelgs_ros.engine.control.zoh_sequence`'s ``weight``).
 
     Returns
     -------
@@ -142,8 +156,12 @@ def sampled_zoh_sequence(sampled, w, shift, w_gram_w, metric='zoh'):
                 gain = grams.gain_zoh
             else:
                 root, gain = grams.chain_effort.weight_root, grams.chain_effort.gain
+            exact = None
+            if metric == 'zoh' and exact_weights is not None:
+                exact = exact_weights[item.segment]
             u, energy, realized = zoh_sequence(item.A_d, item.B_d, gain, root, seed, shift,
-                                               w_gram_w, item.count)
+                                               w_gram_w, item.count, weight=exact,
+                                               weight_scale=grams.chain.sample_time)
         else:
             if metric == 'zoh':
                 root, gain = item.zoh_weight_root, item.gain_zoh

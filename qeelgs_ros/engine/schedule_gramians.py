@@ -24,6 +24,7 @@ for the sampled ones.  The controls of a schedule are in
 :mod:`~qeelgs_ros.engine.schedule_control`; ``docs/segments.md`` gives the mathematics.
 """
 
+from contextlib import nullcontext
 from dataclasses import dataclass
 import math
 
@@ -35,7 +36,7 @@ from .discretize import discretize_zoh
 from .errors import ModelError, NumericalLimitError
 from .feedback_memo import Memo
 from .gramians import _jitter, _join, _Transition, doublings, Factor
-from .model import STEP_RTOL, steps_for
+from .model import steps_for
 from .schedule import segment_fields
 from .threads import blas_threads_for
 
@@ -256,6 +257,30 @@ class SampledSchedule:
     W_zoh = _dense('W_zoh_factor', '``W_zoh``, shape (n, n).')
     W_discrete = _dense('W_discrete_factor', '``W_discrete``, shape (n, n).')
 
+    @property
+    def constant(self):
+        """Return the one :class:`SampledGramians` of a chain that never changes (one run)."""
+        if len(self.items) == 1 and isinstance(self.items[0], RunItem):
+            return self.items[0].gramians
+        raise ModelError('sample_time', f'the sampled chain of this schedule changes '
+                         f'{len(self.items) - 1} times within the horizon: it has no one '
+                         '(A_d, B_d); step its items in order')
+
+    @property
+    def chain(self):
+        """Return the ZOH chain of a constant plant (see :attr:`constant`)."""
+        return self.constant.chain
+
+    @property
+    def chain_effort(self):
+        """Return the chain's effort factor ``M_d`` of a constant plant."""
+        return self.constant.chain_effort
+
+    @property
+    def gain_zoh(self):
+        """Return ``M^+ B_d^T / dt`` of a constant plant."""
+        return self.constant.gain_zoh
+
 
 # -- the cache ---------------------------------------------------------------------------
 
@@ -267,7 +292,10 @@ class ScheduleGramians:
     Each segment keeps its own :class:`GramianCache`; :meth:`horizon` and
     :meth:`sampled` compose their entries.  A one-segment schedule returns the
     segment cache's records themselves, so it equals the constant plant bit for
-    bit.  Thread-safe; keeps the ``size`` most recently used entries of each kind.
+    bit; the schedule of a constant plant (``Schedule.from_model``) answers any
+    horizon, as its cache does, and names the fields as the plant does.  A
+    schedule of segments answers horizons up to its own, the schedule cut there.
+    Thread-safe; keeps the ``size`` most recently used entries of each kind.
 
     Raises
     ------
@@ -280,12 +308,27 @@ class ScheduleGramians:
     def __init__(self, schedule, size=32):
         self.schedule = schedule
         caches = []
-        for segment in schedule.segments:
-            with segment_fields(segment.name):
+        for index, segment in enumerate(schedule.segments):
+            with self._fields(index):
                 caches.append(GramianCache(segment.plant, size))
         self.segment_caches = tuple(caches)
         self._horizons = Memo(size)
         self._sampled = Memo(size)
+
+    def _fields(self, index):
+        """Name errors as the segment's fields; a constant plant's keep the plant's names."""
+        if self.schedule.constant_plant:
+            return nullcontext()
+        return segment_fields(self.schedule.segments[index].name)
+
+    @property
+    def effort(self):
+        """Return the one effort factor of a constant plant (a schedule has one per segment)."""
+        if len(self.segment_caches) == 1:
+            return self.segment_caches[0].effort
+        raise ModelError('system.segments', f'the effort weight changes between the '
+                         f'{len(self.segment_caches)} segments: it has no one value; use '
+                         'segment_caches[k].effort')
 
     def _lookup(self, memo, key, build):
         entry = memo.peek(key)
@@ -297,15 +340,17 @@ class ScheduleGramians:
     def horizon(self, horizon=None):
         """:class:`HorizonGramians` on ``[0, horizon]`` (the schedule's T by default)."""
         horizon = self.schedule.horizon if horizon is None else horizon
+        if self.schedule.constant_plant:
+            return self.segment_caches[0].horizon(horizon)
         return self._lookup(self._horizons, horizon, lambda: self._build_horizon(horizon))
 
     def sampled(self, horizon, sample_time):
-        """:class:`SampledSchedule` for (T, dt); T must be the schedule's horizon."""
+        """:class:`SampledSchedule` for (T, dt); a schedule of segments is cut at T."""
         return self._lookup(self._sampled, (horizon, sample_time),
                             lambda: self._build_sampled(horizon, sample_time))
 
     def _segment_call(self, index, method, *args):
-        with segment_fields(self.schedule.segments[index].name):
+        with self._fields(index):
             return getattr(self.segment_caches[index], method)(*args)
 
     def segment_horizons(self, horizon):
@@ -339,12 +384,11 @@ class ScheduleGramians:
             experiment=lambda: _composed_experiment(parts))
 
     def _build_sampled(self, horizon, sample_time):
-        if abs(horizon - self.schedule.horizon) > STEP_RTOL * self.schedule.horizon:
-            raise ModelError('horizon', f"{horizon!r} is not the schedule's horizon "
-                             f'{self.schedule.horizon!r}: sampled figures need the whole '
-                             'schedule')
+        schedule = self.schedule
+        if not schedule.constant_plant:
+            schedule = schedule.until(horizon)
         steps = steps_for(horizon, sample_time)
-        if len(self.schedule) == 1:
+        if len(schedule) == 1:
             grams = self._segment_call(0, 'sampled', horizon, sample_time)
             item = RunItem(segment=0, start=0, count=steps, gramians=grams,
                            effort=self.segment_caches[0].effort,
@@ -357,7 +401,7 @@ class ScheduleGramians:
         dt = horizon / steps
         built = []
         with np.errstate(over='ignore', invalid='ignore', under='ignore', divide='ignore'):
-            for entry in grid_plan(self.schedule.boundaries, steps):
+            for entry in grid_plan(schedule.boundaries, steps):
                 if entry[0] == 'run':
                     _, index, start, count = entry
                     grams = self._segment_call(index, 'sampled', count * dt, dt)
@@ -409,7 +453,7 @@ class ScheduleGramians:
         count = 0
         for index, length in pieces:
             segment, cache = segments[index], self.segment_caches[index]
-            with segment_fields(segment.name):
+            with self._fields(index):
                 chain = discretize_zoh(segment.A, segment.B, segment.Sigma, length,
                                        cache.sigma_root)
             step = _Transition.of(chain.A_d)

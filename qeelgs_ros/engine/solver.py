@@ -2,9 +2,12 @@
 The solver: one model, its Gramians cached per (horizon, sample time), O(n^2) queries.
 
 Every answer of the command line and of the ROS node comes from a
-:class:`Solver` method, so offline and online numbers are the same.
+:class:`Solver` method, so offline and online numbers are the same.  The
+Gramians are those of the model's schedule (:class:`ScheduleGramians`): for a
+constant plant its one segment's :class:`GramianCache` records themselves.
 """
 
+import dataclasses
 import math
 from typing import Optional
 
@@ -21,6 +24,9 @@ from .inputs import as_count, as_scalar, is_empty
 from .model import (MAX_STEPS, Model, request_direction, request_horizon, request_sample_time,
                     steps_for)
 from .results import EnergyResult, PlanResult, ProbabilityResult, SnrResult
+from .schedule import same_gramians, ScheduleFeedbackError
+from .schedule_control import sampled_zoh_sequence, schedule_control
+from .schedule_gramians import ScheduleGramians
 from .terminal import ACCURACY_RTOL, terminal_statistics
 from .threads import blas_threads_for
 
@@ -44,7 +50,7 @@ class Solver:
     Parameters
     ----------
     model : Model
-    cache : GramianCache, optional
+    cache : ScheduleGramians, optional
         Reused when the plant is the same (a new x0, w or threshold costs nothing).
     max_plan_steps : int, optional
         Largest number of ZOH steps :meth:`plan` computes (default
@@ -59,8 +65,8 @@ class Solver:
     """
 
     def __init__(self, model, cache=None, max_plan_steps=None):
-        if cache is None or not model.same_plant(cache.plant):
-            cache = GramianCache(model)
+        if cache is None or not same_gramians(cache.schedule, model.schedule):
+            cache = ScheduleGramians(model.schedule)
         self.model = model
         self.cache = cache
         self.max_plan_steps = DEFAULT_MAX_PLAN_STEPS if max_plan_steps is None else as_count(
@@ -262,7 +268,9 @@ class Solver:
         """
         Return the continuous optimal control ``u*(t) = beta K e^{A^T (T - t)} w``.
 
-        See :class:`ContinuousControl`.
+        See :class:`ContinuousControl`; for a schedule of segments the piecewise
+        filter :class:`~qeelgs_ros.engine.schedule_control.ScheduleControl` (the
+        same ``at(times)``, energy and shift).
 
         Raises
         ------
@@ -274,6 +282,10 @@ class Solver:
         if not result.feasible:
             raise ModelError('w', result.reason)
         w = request_direction(self.model, w)
+        if len(self.model.schedule) > 1:
+            control = schedule_control(self.cache.horizon(result.horizon), self.cache, w,
+                                       result.beta, result.horizon)
+            return dataclasses.replace(control, energy=result.e_min, shift=result.shift)
         return ContinuousControl(A=self.model.A, gain=self.cache.effort.gain, w=w,
                                  horizon=result.horizon, beta=result.beta, energy=result.e_min,
                                  shift=result.shift)
@@ -312,9 +324,12 @@ class Solver:
             Bad input.
         NumericalLimitError
             When ``R_T^2`` is not resolved to :data:`ACCURACY_RTOL`.
+        ScheduleFeedbackError
+            For a schedule of several segments (the closed loop takes one plant).
 
         """
         mode, target = _mode_and_target(mode, p1, q1)
+        self._check_closed_loop()
         if max_command is not None:
             max_command = as_scalar('max_command', max_command, positive=True)
             if max_command == 0.0:
@@ -345,6 +360,11 @@ class Solver:
                 max_command=max_command)
         return self._closed_loops.get(key, build)
 
+    def _check_closed_loop(self):
+        """Refuse the closed loop of a schedule of several segments (its reason, typed)."""
+        if len(self.model.schedule) > 1:
+            raise ScheduleFeedbackError(self.model.schedule)
+
     def _check_steps(self, horizon, dt, requested_horizon, requested_sample_time):
         """
         Return ``(field, steps)`` of a plan or policy; refuse more than ``max_plan_steps``.
@@ -366,7 +386,9 @@ class Solver:
         Exactly one of ``p1``, ``q1`` (arrays of targets) and ``energy`` (an
         array of budgets >= 0) is given; ``p0``, ``q0``, ``w``, ``horizon`` as
         in :meth:`min_energy`.  One vectorized call; see ``TradeoffResult``.
+        Refused (:class:`ScheduleFeedbackError`) for a schedule of several segments.
         """
+        self._check_closed_loop()
         terminal = self._terminal(w, horizon)
         terminal.check_resolved()
         base, _ = self._baseline(terminal, p0, q0)
@@ -408,17 +430,10 @@ class Solver:
             raise ModelError(field, f'the plan would hold {steps} x {self.model.input_dim} '
                              f'values, more than the limit of {MAX_PLAN_VALUES}')
         sampled = self._sampled(terminal.horizon, dt, field=field)
-        chain = sampled.chain
         base, z0_error = self._baseline(terminal, p0, q0)
         gap = quantile_gap(base, target)
         shift = gap * math.sqrt(terminal.variance)
-        if mode == 'zoh':
-            gain, root = sampled.gain_zoh, self.cache.effort.weight_root * math.sqrt(
-                chain.sample_time)
-            factor = sampled.W_zoh_factor
-        else:
-            gain, root = sampled.chain_effort.gain, sampled.chain_effort.weight_root
-            factor = sampled.W_discrete_factor
+        factor = sampled.W_zoh_factor if mode == 'zoh' else sampled.W_discrete_factor
         ratio = terminal.sampled_ratio(factor, mode, dt)
         error = None
         if gap == 0.0:
@@ -433,14 +448,9 @@ class Solver:
                              'zero)')
         else:
             error = ratio.rel_error + 2.0 * gap_error(base, target, gap, z0_error) / abs(gap)
-            # A given R is exact: its energy is summed without the rounding of a factor.
-            exact = self.model.R if mode == 'zoh' and self.model.R is not None and (
-                np.linalg.cond(self.model.R) > 1e3) else None
             with blas_threads_for(self.model.state_dim):
-                u, energy, realized = zoh_sequence(chain.A_d, chain.B_d, gain, root,
-                                                   terminal.unit, shift, ratio.form,
-                                                   sampled.steps, weight=exact,
-                                                   weight_scale=chain.sample_time)
+                u, energy, realized = self._sequence(sampled, terminal.unit, shift, ratio.form,
+                                                     mode)
         e_min = min_energy(gap, 0.0 if ratio.r2 is None else ratio.r2)
         return PlanResult(mode=mode, sample_time=dt, steps=sampled.steps, input_dim=u.shape[1],
                           u=u, energy=energy, e_min=e_min, rel_error_estimate=error,
@@ -448,6 +458,24 @@ class Solver:
                           p0=base.p, q0=base.q, p1=target.p, q1=target.q, r2=terminal.r2,
                           horizon=terminal.horizon, w=terminal.w.tolist(),
                           threshold=self.model.threshold)
+
+    def _sequence(self, sampled, unit, shift, form, mode):
+        """Return ``(u, energy, realized shift)`` of the optimal sequence on the sampled chain."""
+        segments = self.model.schedule.segments
+        # A given R is exact: its energy is summed without the rounding of a factor.
+        exact = [segment.R if mode == 'zoh' and segment.R is not None and (
+            np.linalg.cond(segment.R) > 1e3) else None for segment in segments]
+        if len(sampled.items) > 1:
+            return sampled_zoh_sequence(sampled, unit, shift, form, mode, exact_weights=exact)
+        item = sampled.items[0]
+        chain = item.gramians.chain
+        if mode == 'zoh':
+            gain = item.gramians.gain_zoh
+            root = item.effort.weight_root * math.sqrt(chain.sample_time)
+        else:
+            gain, root = item.gramians.chain_effort.gain, item.gramians.chain_effort.weight_root
+        return zoh_sequence(chain.A_d, chain.B_d, gain, root, unit, shift, form, sampled.steps,
+                            weight=exact[item.segment], weight_scale=chain.sample_time)
 
 
 def _mode_and_target(mode, p1, q1):

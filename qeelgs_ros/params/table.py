@@ -8,10 +8,12 @@ execution parameters (:data:`EXECUTION_PARAMETERS`) shape the command stream of
 :mod:`qeelgs_ros.node.execute`).  The
 node declares its ROS parameters from this table (types, ranges, read-only
 flags) and the README and ``docs/node.md`` list it (:func:`markdown_table`,
-checked by a test).  Nothing here imports ROS.
+checked by a test).  A schedule's segments (``system.segments``) each have the
+fields of :data:`SEGMENT_PARAMETERS`, a template expanded per segment name
+(:func:`segment_parameters`) and listed once.  Nothing here imports ROS.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Optional
 
 from ..engine.model import MAX_STATE_DIM, MAX_STEPS
@@ -21,7 +23,8 @@ from ..validation.request import DEFAULT_PATHS, MAX_PATHS
 
 __all__ = ['EXECUTION_PARAMETERS', 'FINAL_COMMANDS', 'MAX_PLAN_STEPS', 'MODEL_PARAMETER_NAMES',
            'MODEL_PARAMETERS', 'NODE_PARAMETERS', 'PARAMETERS', 'ParameterSpec',
-           'TRAJECTORY_FIELDS', 'markdown_table', 'spec_of']
+           'SEGMENT_PARAMETERS', 'SEGMENT_TEMPLATE', 'TRAJECTORY_FIELDS', 'markdown_table',
+           'segment_parameters', 'spec_of']
 
 #: Default of ``max_plan_steps``: the largest plan PlanTrajectory, ExecutePlan and
 #: ``qeelgs plan`` produce.
@@ -34,7 +37,7 @@ TRAJECTORY_FIELDS = ('effort', 'velocities', 'accelerations', 'positions')
 
 #: Type words of the Markdown tables.
 _KIND_WORDS = {'int': 'int', 'double': 'double', 'double_array': 'double array',
-               'string': 'string', 'bool': 'bool'}
+               'string': 'string', 'string_array': 'string array', 'bool': 'bool'}
 
 
 def _number_text(value):
@@ -51,7 +54,8 @@ class ParameterSpec:
     name : str
         Dotted name (``system.A``), as in the parameter file and on the node.
     kind : str
-        ``'int'``, ``'double'``, ``'double_array'``, ``'string'`` or ``'bool'``.
+        ``'int'``, ``'double'``, ``'double_array'``, ``'string'``, ``'string_array'``
+        or ``'bool'``.
     default : object
         Declared value; None for a required scalar (no value until the file gives one).
     description : str
@@ -96,11 +100,18 @@ MODEL_PARAMETERS = (
     ParameterSpec('system.state_dim', 'int', 0,
                   'State dimension n (0: inferred from system.A).', minimum=0,
                   maximum=MAX_STATE_DIM),
-    ParameterSpec('system.A', 'double_array', [], 'Drift matrix A, n x n row-major [1/s].', True),
-    ParameterSpec('system.B', 'double_array', [], 'Input matrix B, n x m row-major.', True),
+    ParameterSpec('system.segments', 'string_array', [],
+                  'Names of the segments of a piecewise-constant plant, in time order; empty: '
+                  'one constant plant (system.A ...). Each listed segment has the fields of '
+                  'the segment template.'),
+    ParameterSpec('system.A', 'double_array', [],
+                  'Drift matrix A, n x n row-major [1/s] (empty with system.segments).', True),
+    ParameterSpec('system.B', 'double_array', [],
+                  'Input matrix B, n x m row-major (empty with system.segments).', True),
     ParameterSpec('system.Sigma', 'double_array', [],
                   'Diffusion covariance rate Sigma, n x n row-major, symmetric PSD (singular: '
-                  'range(B) inside range(Sigma), or give system.R) [x^2/s].', True),
+                  'range(B) inside range(Sigma), or give system.R) [x^2/s] (empty with '
+                  'system.segments).', True),
     ParameterSpec('system.R', 'double_array', [],
                   'Optional SPD effort weight R, m x m (replaces M = B^T Sigma^+ B); empty: M.'),
     ParameterSpec('event.w', 'double_array', [], 'Event normal w (n numbers, nonzero).', True),
@@ -110,9 +121,29 @@ MODEL_PARAMETERS = (
     ParameterSpec('initial_state.P0', 'double_array', [],
                   'Optional initial covariance P0, n x n row-major, PSD; '
                   'empty: deterministic x0.'),
-    ParameterSpec('horizon', 'double', None, 'Horizon T > 0 [s].', True),
+    ParameterSpec('horizon', 'double', None,
+                  'Horizon T > 0 [s]; with system.segments optional, the sum of the durations.',
+                  True),
     ParameterSpec('sample_time', 'double', 0.0,
                   'ZOH sample time dt [s], horizon/dt an integer; 0: continuous only.'),
+)
+
+#: The segment name in the template names of :data:`SEGMENT_PARAMETERS`.
+SEGMENT_TEMPLATE = '<segment>'
+
+#: The fields of each segment of ``system.segments``, as templates ``system.<segment>.<field>``.
+SEGMENT_PARAMETERS = (
+    ParameterSpec(f'system.{SEGMENT_TEMPLATE}.duration', 'double', None,
+                  'Duration d > 0 of the segment [s].', True),
+    ParameterSpec(f'system.{SEGMENT_TEMPLATE}.A', 'double_array', [],
+                  'Drift matrix of the segment, as system.A.', True),
+    ParameterSpec(f'system.{SEGMENT_TEMPLATE}.B', 'double_array', [],
+                  'Input matrix of the segment, as system.B (the same m for every segment).',
+                  True),
+    ParameterSpec(f'system.{SEGMENT_TEMPLATE}.Sigma', 'double_array', [],
+                  'Diffusion covariance rate of the segment, as system.Sigma.', True),
+    ParameterSpec(f'system.{SEGMENT_TEMPLATE}.R', 'double_array', [],
+                  'Optional effort weight of the segment, as system.R.'),
 )
 
 NODE_PARAMETERS = (
@@ -171,15 +202,23 @@ def spec_of(name):
     return _BY_NAME.get(name)
 
 
+def segment_parameters(segment):
+    """Return the :data:`SEGMENT_PARAMETERS` of one segment, named ``system.<segment>.<field>``."""
+    return tuple(replace(spec, name=spec.name.replace(SEGMENT_TEMPLATE, segment))
+                 for spec in SEGMENT_PARAMETERS)
+
+
 def markdown_table():
     """
     Return every parameter as a Markdown table (model parameters first).
+
+    The segment template follows the model parameters, listed once.
 
     The README's "Parameters" section and ``docs/node.md`` contain exactly this
     table; a test compares them.
     """
     rows = ['| parameter | type | default | range | meaning |', '| --- | --- | --- | --- | --- |']
-    for spec in PARAMETERS:
+    for spec in MODEL_PARAMETERS + SEGMENT_PARAMETERS + NODE_PARAMETERS + EXECUTION_PARAMETERS:
         text = spec.description + (' Read-only.' if spec.read_only else '')
         rows.append(f'| `{spec.name}` | {_KIND_WORDS[spec.kind]} | {spec.default_text()} | '
                     f'{spec.range_text()} | {text} |')

@@ -8,82 +8,28 @@ constant plant bit for bit, splitting a constant segment changes nothing, and
 simulated paths have the composed terminal variance and mean shift.
 """
 
-import functools
 import math
 
-from mpmath import mp
 import numpy as np
 import pytest
 from qeelgs_ros.engine import Model, ModelError, NumericalLimitError
 from qeelgs_ros.engine.cache import GramianCache
 from qeelgs_ros.engine.equality import min_energy, Probability, quantile_gap
-from qeelgs_ros.engine.schedule import Schedule, Segment
-from qeelgs_ros.engine.schedule_control import sampled_zoh_sequence, schedule_control
+from qeelgs_ros.engine.schedule import Schedule
+from qeelgs_ros.engine.schedule_control import schedule_control
 from qeelgs_ros.engine.schedule_gramians import (grid_plan, RunItem, ScheduleGramians,
                                                  StraddleItem)
 from qeelgs_ros.engine.terminal import terminal_statistics
 from qeelgs_ros.simulation.schedule_simulator import simulate_schedule
 import scipy.linalg
 import support.reference as mpr
+from support.schedule_plants import (cache_of, CASES, DIRECTIONS, GRIDS, PLANTS, reference,
+                                     schedule_of, TWO)
 
 #: Largest relative error of a form, a ratio or an energy against the reference.
 TIGHT = 1e-12
 #: Largest relative change from splitting a constant segment into pieces.
 SPLIT = 1e-13
-
-
-def segment(name, duration, A, B, Sigma, R=None):
-    """Return the fields of one segment as a dict."""
-    return {'name': name, 'duration': duration, 'A': A, 'B': B, 'Sigma': Sigma, 'R': R}
-
-
-#: Two segments, the second unstable (eigenvalues 1 and -1.5).
-TWO = [
-    segment('coast', 0.6, A=[[0.0, 1.0], [0.0, -0.2]], B=[[0.0], [1.0]],
-            Sigma=[[0.04, 0.0], [0.0, 0.25]]),
-    segment('brake', 0.9, A=[[0.0, 1.0], [1.5, -0.5]], B=[[0.0], [2.0]],
-            Sigma=[[0.01, 0.0], [0.0, 0.5]]),
-]
-#: Three segments with two inputs: a stable coupled one, an unstable one with an
-#: explicit effort weight R, a third-order chain whose B differs again.
-THREE = [
-    segment('climb', 0.4, A=[[-0.5, 1.0, 0.0], [0.0, -1.0, 0.5], [0.2, 0.0, -2.0]],
-            B=[[1.0, 0.0], [0.0, 1.0], [0.5, 0.0]],
-            Sigma=[[0.2, 0.05, 0.0], [0.05, 0.1, 0.0], [0.0, 0.0, 0.3]]),
-    segment('gust', 0.5, A=[[0.8, 0.3, 0.0], [0.0, -0.4, 1.0], [0.0, 0.0, 0.5]],
-            B=[[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]],
-            Sigma=[[0.1, 0.0, 0.0], [0.0, 0.2, 0.0], [0.0, 0.0, 0.05]],
-            R=[[2.0, 0.3], [0.3, 1.0]]),
-    segment('land', 0.35, A=[[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [-1.0, -2.0, -2.0]],
-            B=[[0.0, 0.0], [0.0, 1.0], [1.0, 0.0]],
-            Sigma=[[0.05, 0.0, 0.0], [0.0, 0.05, 0.0], [0.0, 0.0, 0.2]]),
-]
-PLANTS = {'two': TWO, 'three': THREE}
-DIRECTIONS = {'two': [[1.0, 0.0], [0.3, -1.0]], 'three': [[1.0, 0.0, 0.0], [0.2, 1.0, -0.7]]}
-#: Sample times: on the boundaries, across them, and longer than a segment.
-GRIDS = {'two': {'aligned': 0.1, 'misaligned': 1.5 / 7},
-         'three': {'aligned': 0.05, 'misaligned': 1.25 / 9, 'coarse': 0.625}}
-CASES = [(plant, grid) for plant, grids in GRIDS.items() for grid in grids]
-
-
-def schedule_of(segments):
-    """Return the engine's Schedule of a list of segment dicts."""
-    return Schedule.create([Segment.create(item['name'], item['duration'], item['A'],
-                                           item['B'], item['Sigma'], item.get('R'))
-                            for item in segments])
-
-
-@functools.lru_cache(maxsize=None)
-def cache_of(plant):
-    """Return the ScheduleGramians of a named plant (shared by the tests)."""
-    return ScheduleGramians(schedule_of(PLANTS[plant]))
-
-
-@functools.lru_cache(maxsize=None)
-def reference(plant, grid=None):
-    """Return the ScheduleReference of a named plant (with a grid's sampled chain)."""
-    dt = None if grid is None else GRIDS[plant][grid]
-    return mpr.ScheduleReference(PLANTS[plant], DIRECTIONS[plant][0], sample_time=dt)
 
 
 def form(matrix, w):
@@ -250,67 +196,6 @@ def test_splitting_a_constant_segment_changes_nothing(plant, fractions):
             assert deviation(getattr(many, name), getattr(one, name)) <= SPLIT, name
 
 
-@pytest.mark.parametrize('plant, grid', [('two', 'misaligned'), ('three', 'misaligned'),
-                                         ('three', 'coarse')])
-@pytest.mark.parametrize('metric', ['zoh', 'discrete'])
-def test_sampled_sequences_reach_the_shift_at_the_metric_energy(plant, grid, metric):
-    cache = cache_of(plant)
-    sampled = cache.sampled(cache.schedule.horizon, GRIDS[plant][grid])
-    ref = reference(plant, grid)
-    w = np.array(DIRECTIONS[plant][0])
-    gram = ref.w_wzoh_w if metric == 'zoh' else ref.w_wd_w
-    factor = sampled.W_zoh_factor if metric == 'zoh' else sampled.W_discrete_factor
-    u, energy, realized = sampled_zoh_sequence(sampled, w, 0.8, factor.form(w)[0], metric)
-    assert u.shape == (sampled.steps, cache.schedule.input_dim)
-    assert abs(realized - 0.8) <= 1e-13
-    with mp.workdps(mpr.DPS):
-        assert mpr.relative_error(energy, mp.mpf(0.8) ** 2 / (2 * gram)) <= TIGHT
-    # The energy is each step's own weight: the reference chain's M_step (zoh) or M_d.
-    with mp.workdps(mpr.DPS):
-        total = mp.mpf(0)
-        for row, (_, B_d, Sigma_d, M_step) in zip(u, ref.chain):
-            weight = M_step if metric == 'zoh' else B_d.T * mpr.solve(Sigma_d, B_d)
-            total += mpr.quadratic(mpr.to_mp_vector(row), weight) / 2
-    assert mpr.relative_error(energy, total) <= TIGHT
-
-
-def gauss_rule(start, end, count=24):
-    """Return Gauss-Legendre nodes and weights on [start, end]."""
-    nodes, weights = np.polynomial.legendre.leggauss(count)
-    half = 0.5 * (end - start)
-    return start + half * (nodes + 1.0), half * weights
-
-
-@pytest.mark.parametrize('plant', sorted(PLANTS))
-def test_piecewise_matched_filter_energy_and_shift_by_quadrature(plant):
-    cache = cache_of(plant)
-    grams = cache.horizon()
-    w = np.array(DIRECTIONS[plant][1])
-    control = schedule_control(grams, cache, w, beta=1.7)
-    ref = mpr.ScheduleReference(PLANTS[plant], w)
-    energy = shift = 0.0
-    horizon = cache.schedule.horizon
-    for segment, start, end, effort in zip(cache.schedule.segments, cache.schedule.boundaries,
-                                           cache.schedule.boundaries[1:],
-                                           [c.effort for c in cache.segment_caches]):
-        times, weights = gauss_rule(start, end)
-        u = control.at(times)
-        energy += 0.5 * float(np.einsum('k,ki,ij,kj->', weights, u, effort.weight, u))
-        for t, c, row in zip(times, weights, u):
-            # Psi(T, t) from the definition: the exponentials of the segments after t.
-            psi = np.eye(len(w))
-            for later, low, high in zip(cache.schedule.segments, cache.schedule.boundaries,
-                                        cache.schedule.boundaries[1:]):
-                length = min(high, horizon) - max(low, t)
-                if length > 0.0:
-                    psi = scipy.linalg.expm(later.A * length) @ psi
-            shift += c * float(w @ psi @ segment.B @ row)
-    with mp.workdps(mpr.DPS):
-        assert mpr.relative_error(energy, mp.mpf(1.7) ** 2 * ref.w_wc_w / 2) <= 1e-11
-        assert mpr.relative_error(shift, mp.mpf(1.7) * ref.w_wc_w) <= 1e-11
-    assert control.shift == pytest.approx(1.7 * grams.W_factor.form(w)[0], rel=1e-15)
-
-
 def test_prefix_horizon_is_the_cut_schedule():
     cache = cache_of('two')
     grams = cache.horizon(1.0)
@@ -318,12 +203,19 @@ def test_prefix_horizon_is_the_cut_schedule():
     ref = mpr.ScheduleReference(cut, DIRECTIONS['two'][0])
     assert mpr.relative_error(grams.V, ref.V) <= TIGHT
     assert mpr.relative_error(grams.W, ref.W) <= TIGHT
-    with pytest.raises(ModelError) as caught:
-        cache.horizon(2.0)
-    assert caught.value.field == 'horizon'
-    with pytest.raises(ModelError) as caught:
-        cache.sampled(1.0, 0.1)
-    assert caught.value.field == 'horizon'
+    # Sampled figures on the cut schedule, across its shortened last segment.
+    sampled = cache.sampled(1.0, 1.0 / 7)
+    cut_ref = mpr.ScheduleReference(cut, DIRECTIONS['two'][0], sample_time=1.0 / 7)
+    assert sampled.steps == cut_ref.steps == 7
+    for name, matrix in (('V_N', cut_ref.V_N), ('W_zoh', cut_ref.W_zoh),
+                         ('W_discrete', cut_ref.W_discrete)):
+        assert mpr.relative_error(getattr(sampled, f'{name}_factor').matrix, matrix) <= TIGHT
+    for horizon in (2.0, 1.5 + 1e-6):
+        for call in (lambda: cache.horizon(horizon), lambda: cache.sampled(horizon, 0.1)):
+            with pytest.raises(ModelError) as caught:
+                call()
+            assert caught.value.field == 'horizon'
+            assert 'sum of its segment durations' in caught.value.reason
 
 
 def test_an_overflowing_segment_is_refused_with_its_field():

@@ -82,7 +82,7 @@ def test_round_trip_through_parameters():
 
 
 @pytest.mark.parametrize('name', ['drone_altitude', 'planar_base', 'manipulator_joint_r',
-                                  'mass_spring_damper'])
+                                  'mass_spring_damper', 'vehicle_coast_brake'])
 def test_shipped_configs_load(name):
     model = load_model(f'{CONFIG}{name}.yaml')
     result = Solver(model).min_energy(p1=0.95)

@@ -30,7 +30,7 @@ def test_every_parameter_has_one_entry_with_a_consistent_default():
     assert len(names) == len(set(names))
     for spec in table.PARAMETERS:
         assert spec.description.endswith('.'), spec.name
-        assert spec.kind in ('int', 'double', 'double_array', 'string', 'bool')
+        assert spec.kind in ('int', 'double', 'double_array', 'string', 'string_array', 'bool')
         if spec.minimum is not None:
             assert spec.minimum <= spec.default <= spec.maximum, spec.name
         if spec.required and spec.kind == 'double':
