@@ -7,9 +7,16 @@ builds its warmed solver (the only place that decides), the post-set one
 swaps that solver in.  A read-only parameter given with the value it has is
 left out of an update instead of refused, so the node's own dump
 (``ros2 param dump``) loads back as a whole (``ros2 param load``).
+
+A schedule's segment fields (``system.<segment>.duration|A|B|Sigma|R``) are
+declared for the names of ``system.segments`` in the start-up file.  A node
+created with ``allow_undeclared_parameters`` takes the fields of new segment
+names in a run-time update that lists them in ``system.segments``; the on-set
+callback refuses any other name the node does not know.
 """
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+import functools
 from typing import Any
 
 import numpy as np
@@ -19,11 +26,13 @@ from rclpy.exceptions import ParameterException
 from rclpy.parameter import Parameter
 
 from ..engine import ModelError, solver_for
-from ..params.model_parameters import model_from_parameters
-from ..params.table import EXECUTION_PARAMETERS, MODEL_PARAMETERS, NODE_PARAMETERS
+from ..engine.schedule import RESERVED_NAMES, SEGMENT_NAME
+from ..params.model_parameters import model_from_parameters, segment_names
+from ..params.table import (EXECUTION_PARAMETERS, MODEL_PARAMETERS, NODE_PARAMETERS,
+                            SEGMENT_PARAMETERS, segment_parameters)
 
-__all__ = ['INITIAL_STATE_PARAMETERS', 'ParameterCallbacks', 'UNCHANGED_READ_ONLY', 'descriptor',
-           'model_value', 'normalized']
+__all__ = ['INITIAL_STATE_PARAMETERS', 'ParameterCallbacks', 'segment_spec', 'spec_for',
+           'UNCHANGED_READ_ONLY', 'descriptor', 'model_value', 'normalized']
 
 #: The model parameters that belong to the initial state (see the ``~/state`` callback).
 INITIAL_STATE_PARAMETERS = ('initial_state.x0', 'initial_state.P0')
@@ -41,12 +50,16 @@ NODE_ATTRIBUTES = {
 _MODEL_SPECS = {spec.name: spec for spec in MODEL_PARAMETERS}
 #: The parameters whose values the pre-set callback normalizes.
 _SPECS = dict(_MODEL_SPECS, **{spec.name: spec for spec in EXECUTION_PARAMETERS})
-_WANTED = {'int': 'an integer', 'double': 'a number', 'double_array': 'a list of numbers'}
+_WANTED = {'int': 'an integer', 'double': 'a number', 'double_array': 'a list of numbers',
+           'string_array': 'a list of segment names'}
 _CONSTRAINTS = {
     'int': 'integer; 0 infers n from system.A',
     'double': 'integer or double',
     'double_array': 'list of integers or of doubles, flat row-major; [] means not given',
+    'string_array': 'list of segment names; [] means one constant plant',
 }
+#: The segment template's specs by field name.
+_SEGMENT_TEMPLATES = {spec.name.rsplit('.', 1)[1]: spec for spec in SEGMENT_PARAMETERS}
 _TYPE_WORDS = {
     Parameter.Type.NOT_SET: 'no value',
     Parameter.Type.BOOL: 'a boolean',
@@ -79,6 +92,22 @@ def _short(value, limit=60):
     return text if len(text) <= limit else text[:limit - 3] + '...'
 
 
+@functools.lru_cache(maxsize=4096)
+def segment_spec(name):
+    """Return the spec of a segment field ``system.<segment>.<field>``, or None."""
+    parts = name.split('.')
+    if (len(parts) != 3 or parts[0] != 'system' or parts[2] not in _SEGMENT_TEMPLATES
+            or not SEGMENT_NAME.match(parts[1]) or parts[1] in RESERVED_NAMES):
+        return None
+    return replace(_SEGMENT_TEMPLATES[parts[2]], name=name)
+
+
+def spec_for(name):
+    """Return the spec of a model, segment or execution parameter, or None."""
+    spec = _SPECS.get(name)
+    return spec if spec is not None else segment_spec(name)
+
+
 def model_value(spec, parameter):
     """
     Return the plain value of a model parameter, or raise :class:`ModelError`.
@@ -95,6 +124,11 @@ def model_value(spec, parameter):
     if kind == 'double_array':
         if type_ in (Parameter.Type.INTEGER_ARRAY, Parameter.Type.DOUBLE_ARRAY):
             return np.asarray(value, dtype=float).tolist()
+        if _empty_array(parameter):
+            return []
+    if kind == 'string_array':
+        if type_ == Parameter.Type.STRING_ARRAY:
+            return [str(item) for item in value]
         if _empty_array(parameter):
             return []
     if type_ == Parameter.Type.NOT_SET:
@@ -120,6 +154,9 @@ def normalized(spec, parameter):
         return Parameter(parameter.name, Parameter.Type.STRING, spec.default)
     if spec.kind == 'double' and type_ == Parameter.Type.INTEGER:
         return Parameter(parameter.name, Parameter.Type.DOUBLE, float(parameter.value))
+    if spec.kind == 'string_array' and (type_ == Parameter.Type.NOT_SET
+                                        or _empty_array(parameter)):
+        return Parameter(parameter.name, Parameter.Type.STRING_ARRAY, [])
     if spec.kind == 'double_array' and (
             type_ == Parameter.Type.INTEGER_ARRAY or type_ == Parameter.Type.NOT_SET
             or _empty_array(parameter)):
@@ -184,8 +221,12 @@ class ParameterCallbacks:
         empty value, so the node's dump shows ``[]`` (or ``''``), never ``null``,
         which ``ros2 param load`` could not set back.
         """
-        parameter = super().declare_parameter(name, value, descriptor, ignore_override)
-        spec = _SPECS.get(name)
+        self._declaring = name  # the on-set callback sees the name before it exists
+        try:
+            parameter = super().declare_parameter(name, value, descriptor, ignore_override)
+        finally:
+            self._declaring = None
+        spec = spec_for(name)
         if spec is None or parameter.type_ != Parameter.Type.NOT_SET:
             return parameter
         stored = normalized(spec, parameter)
@@ -230,39 +271,69 @@ class ParameterCallbacks:
         ``self._declaration_errors`` until the parameter is set again.
         """
         self._declaration_errors = {}
+        self._segment_specs = {}
         for spec in NODE_PARAMETERS + MODEL_PARAMETERS:
-            try:
-                self.declare_parameter(spec.name, spec.default, descriptor(spec))
-            except ParameterException as error:
-                reason = ModelError(spec.name, _declare_error(spec.name, error))
-                if not tolerant:
-                    raise reason from None
-                self.declare_parameter(spec.name, spec.default, descriptor(spec),
-                                       ignore_override=True)
-                self._declaration_errors[spec.name] = str(reason)
+            self._declare_spec(spec, tolerant)
+        self._declare_segments(tolerant)
         for spec in NODE_PARAMETERS:
             setattr(self, NODE_ATTRIBUTES.get(spec.name, spec.name),
                     self.get_parameter(spec.name).value)
         # Registered callbacks do not exist yet: this only rewrites the stored types.  A
         # required scalar the file does not give stays without a value (setting NOT_SET
         # would undeclare it) and is refused by model_from_declared() as "is required".
-        stored = [normalized(spec, self.get_parameter(spec.name)) for spec in MODEL_PARAMETERS]
+        stored = [normalized(spec, self.get_parameter(spec.name)) for spec in self._model_specs()]
         self.set_parameters([p for p in stored if p.type_ != Parameter.Type.NOT_SET])
         self.add_pre_set_parameters_callback(self.pre_set_parameters_callback)
         self.add_on_set_parameters_callback(self.on_set_parameters_callback)
         self.add_post_set_parameters_callback(self.post_set_parameters_callback)
+
+    def _declare_spec(self, spec, tolerant):
+        """Declare one parameter of the table; a bad file value is refused (or kept, tolerant)."""
+        try:
+            self.declare_parameter(spec.name, spec.default, descriptor(spec))
+        except ParameterException as error:
+            reason = ModelError(spec.name, _declare_error(spec.name, error))
+            if not tolerant:
+                raise reason from None
+            self.declare_parameter(spec.name, spec.default, descriptor(spec),
+                                   ignore_override=True)
+            self._declaration_errors[spec.name] = str(reason)
+
+    def _declare_segments(self, tolerant):
+        """Declare ``system.<segment>.<field>`` for each name of the file's ``system.segments``."""
+        name = 'system.segments'
+        try:
+            names = segment_names({name: model_value(_MODEL_SPECS[name],
+                                                     self.get_parameter(name))})
+        except ModelError as error:
+            if not tolerant:
+                raise
+            self._declaration_errors[name] = str(error)
+            return
+        for segment in names:
+            for spec in segment_parameters(segment):
+                self._declare_spec(spec, tolerant)
+                self._segment_specs[spec.name] = spec
+
+    def _model_specs(self):
+        """Return the model parameters' specs with those of the segment fields the node has."""
+        return MODEL_PARAMETERS + tuple(self._segment_specs.values())
+
+    def _declared_values(self):
+        """Return the model values of the current parameters (None: a required one unset)."""
+        values = {}
+        for spec in self._model_specs():
+            parameter = self.get_parameter(spec.name)
+            values[spec.name] = (None if parameter.type_ == Parameter.Type.NOT_SET
+                                 and spec.required else model_value(spec, parameter))
+        return values
 
     def model_from_declared(self):
         """Return the model of the current parameters, or raise :class:`ModelError`."""
         for reason in self._declaration_errors.values():
             name, _, words = reason.partition(': ')
             raise ModelError(name, words)
-        values = {}
-        for spec in MODEL_PARAMETERS:
-            parameter = self.get_parameter(spec.name)
-            values[spec.name] = (None if parameter.type_ == Parameter.Type.NOT_SET
-                                 and spec.required else model_value(spec, parameter))
-        return model_from_parameters(values)
+        return model_from_parameters(self._declared_values())
 
     def configure_solver(self):
         """Build the warmed solver of the current parameters and serve it (or raise)."""
@@ -289,7 +360,11 @@ class ParameterCallbacks:
         stored as its empty value (``[]``; ``''`` for ``joints``), as a dump
         writes it.
         """
-        return [normalized(_SPECS[p.name], p) if p.name in _SPECS else p for p in parameters]
+        normal = []
+        for parameter in parameters:
+            spec = spec_for(parameter.name)
+            normal.append(parameter if spec is None else normalized(spec, parameter))
+        return normal
 
     def on_set_parameters_callback(self, parameters):
         """
@@ -311,13 +386,17 @@ class ParameterCallbacks:
             return SetParametersResult(successful=False, reason=message)
 
     def _stage(self, parameters):
-        changes = {parameter.name: model_value(_MODEL_SPECS[parameter.name], parameter)
-                   for parameter in parameters if parameter.name in _MODEL_SPECS}
+        specs = {spec.name: spec for spec in self._model_specs()}
+        changes = {}
+        for parameter in parameters:
+            spec = specs.get(parameter.name) or segment_spec(parameter.name)
+            if spec is not None:
+                changes[parameter.name] = model_value(spec, parameter)
+        self._check_unknown(parameters, changes)
         if not changes or self._configured is None:
             # Not configured (lifecycle): values are only type-checked; configure decides.
             return SetParametersResult(successful=True)
-        values = {spec.name: model_value(spec, self.get_parameter(spec.name))
-                  for spec in MODEL_PARAMETERS}
+        values = self._declared_values()
         values.update(changes)
         model = model_from_parameters(values)
         touches_state = any(name in changes for name in INITIAL_STATE_PARAMETERS)
@@ -331,10 +410,37 @@ class ParameterCallbacks:
                                touches_state, generation)
         return SetParametersResult(successful=True)
 
+    def _check_unknown(self, parameters, changes):
+        """
+        Refuse a name the node does not have, unless it is a field of a segment being listed.
+
+        Only a node created with ``allow_undeclared_parameters`` gets here with such a name.
+        """
+        listed = None
+        for parameter in parameters:
+            if self.has_parameter(parameter.name) or parameter.name == getattr(
+                    self, '_declaring', None):
+                continue
+            spec = segment_spec(parameter.name)
+            if spec is None:
+                raise ModelError(parameter.name, 'is not a parameter of this node')
+            if listed is None:
+                current = self.get_parameter('system.segments')
+                listed = set(changes.get('system.segments', model_value(
+                    _MODEL_SPECS['system.segments'], current)))
+            segment = parameter.name.split('.')[1]
+            if segment not in listed:
+                raise ModelError(parameter.name, f'segment {segment!r} is not in '
+                                 'system.segments: a new segment is set with its name, in one '
+                                 'atomic update')
+
     def post_set_parameters_callback(self, parameters):
         """Post-set callback: swap in the staged solver and update the node-level values."""
         for parameter in parameters:
             self._declaration_errors.pop(parameter.name, None)
+            spec = segment_spec(parameter.name)
+            if spec is not None and parameter.name not in self._segment_specs:
+                self._segment_specs[parameter.name] = spec
             if parameter.name in NODE_ATTRIBUTES:
                 setattr(self, NODE_ATTRIBUTES[parameter.name], parameter.value)
         staged, self._staged = self._staged, None

@@ -81,7 +81,9 @@ class QeelgsNode(ParameterCallbacks, QueryCallbacks, GoalCheckCallbacks, Execute
     node_name : str
         Node name (``qeelgs``); the parameter file section must match it.
     **kwargs
-        Passed to :class:`rclpy.node.Node`.
+        Passed to :class:`rclpy.node.Node`; ``allow_undeclared_parameters`` is
+        True unless given, so that a run-time schedule may name new segments
+        (the on-set callback refuses every other name it does not know).
 
     Raises
     ------
@@ -92,6 +94,7 @@ class QeelgsNode(ParameterCallbacks, QueryCallbacks, GoalCheckCallbacks, Execute
     """
 
     def __init__(self, node_name=NODE_NAME, **kwargs):
+        kwargs.setdefault('allow_undeclared_parameters', True)
         super().__init__(node_name, **kwargs)
         self.init_node_state()
         try:

@@ -1,7 +1,11 @@
 """
-Paths of a piecewise-constant plant under a continuous input, for Monte Carlo checks.
+Paths of a piecewise-constant plant, for Monte Carlo checks.
 
-Each segment is stepped on its own fine grid ``h_k = d_k / n_k`` (so no step
+:func:`simulate_zoh_schedule` steps the exact time-varying ZOH chain of a
+``SampledSchedule`` item by item (a run's ``A_d``, ``B_d``, ``Sigma_d`` for its
+``count`` steps, a straddling step's own), as :func:`.simulator.simulate_zoh`
+steps a constant chain.  :func:`simulate_schedule` takes a continuous input:
+each segment is stepped on its own fine grid ``h_k = d_k / n_k`` (so no step
 crosses a boundary) with the exact noise of the step,
 
     x_{j+1} = e^{A_k h} x_j + Gamma_k(h) B_k u(t_j + h/2) + xi_j,   xi_j ~ N(0, Sigma_d,k),
@@ -15,10 +19,57 @@ import math
 
 import numpy as np
 
+from .simulator import simulate_pieces
 from ..engine.discretize import discretize_zoh
 from ..engine.inputs import as_count, as_scalar
+from ..engine.schedule_gramians import RunItem
 
-__all__ = ['simulate_schedule']
+__all__ = ['chain_items', 'simulate_schedule', 'simulate_zoh_schedule']
+
+
+def chain_items(sampled):
+    """
+    Return the time-varying chain of a ``SampledSchedule`` as ``(A_d, B_d, Sigma_d, count)``.
+
+    In time order; the counts add up to the number of steps N.
+    """
+    items = []
+    for item in sampled.items:
+        if isinstance(item, RunItem):
+            chain = item.gramians.chain
+            items.append((chain.A_d, chain.B_d, chain.Sigma_d, item.count))
+        else:
+            items.append((item.A_d, item.B_d, item.Sigma_d_factor.matrix, 1))
+    return items
+
+
+def simulate_zoh_schedule(sampled, inputs, paths, seed=0, statistics=None, **options):
+    """
+    Simulate a ZOH sequence on the time-varying chain of a schedule; see ``simulate``.
+
+    Parameters
+    ----------
+    sampled : SampledSchedule
+        The chain (``ScheduleGramians.sampled``); a constant plant's has one run.
+    inputs, paths, seed, statistics
+        As for :func:`.simulator.simulate_zoh` (``inputs`` of shape (N, m)).
+    **options
+        Passed to :func:`.simulator.simulate_pieces`.
+
+    Returns
+    -------
+    SimulationResult
+
+    """
+    inputs = np.asarray(inputs, dtype=float)
+    items = chain_items(sampled)
+    drift, start = [], 0
+    for _, B_d, _, count in items:
+        drift.append(inputs[start:start + count] @ B_d.T)
+        start += count
+    pieces = [(A_d, Sigma_d, count) for A_d, _, Sigma_d, count in items]
+    return simulate_pieces(pieces, np.vstack(drift), paths, seed=seed, statistics=statistics,
+                           **options)
 
 
 def simulate_schedule(schedule, paths, seed=0, control=None, x0=None, max_step=None):

@@ -33,7 +33,7 @@ from .estimates import BlockMoments, Estimate, Histogram, RunningMoments
 
 __all__ = ['BLOCK_ELEMENTS', 'block_paths', 'bytes_per_path', 'CHUNK_BYTES', 'chunk_paths',
            'LOG_LIKELIHOOD_RATIO', 'MAX_BLOCK_PATHS', 'MIN_BLOCK_PATHS', 'simulate',
-           'simulate_zoh', 'SimulationResult', 'Stopped']
+           'simulate_pieces', 'simulate_zoh', 'SimulationResult', 'Stopped']
 
 #: Target of ``block_paths * n``: a block of paths is about 2 MB of doubles per buffer.
 BLOCK_ELEMENTS = 1 << 18
@@ -146,18 +146,25 @@ def _block_generator(root, index):
 
 
 class _Stepper:
-    """Everything one chunk needs: the stacked step matrix and the per-step increments."""
+    """Everything one chunk needs: the stacked step matrices and the per-step increments."""
 
-    def __init__(self, transition, noise_cov, drift, x0, P0, log_likelihood):
-        self.n = transition.shape[0]
+    def __init__(self, pieces, drift, x0, P0, log_likelihood):
+        self.n = pieces[0][0].shape[0]
         self.steps = drift.shape[0]
-        lower = noise_root(noise_cov)
+        roots = [noise_root(noise_cov) for _, noise_cov, _ in pieces]
         # One product [A_d  L] [X; z] per step gives A_d X + xi.
-        self.step = np.hstack([transition, lower])
+        self.matrices = [np.hstack([transition, lower])
+                         for (transition, _, _), lower in zip(pieces, roots)]
+        self.piece = np.repeat(np.arange(len(pieces)), [count for _, _, count in pieces])
         self.drift = drift
         self.x0 = x0
         self.initial = initial_factor(P0, self.n)
-        self.white = whitened_drift(noise_cov, drift) if log_likelihood else None
+        self.white = None
+        if log_likelihood:
+            bounds = np.cumsum([0] + [count for _, _, count in pieces])
+            self.white = np.vstack([
+                whitened_drift(noise_cov, drift[start:stop])
+                for (_, noise_cov, _), start, stop in zip(pieces, bounds[:-1], bounds[1:])])
 
 
 @dataclass(frozen=True)
@@ -195,7 +202,7 @@ def _simulate_chunk(stepper, root, chunk, statistics, histograms):
             generator.standard_normal(out=state[b, n:, :])
         if llr is not None:
             llr += np.matmul(stepper.white[k], state[:, n:, :])
-        np.matmul(stepper.step, state, out=spare[:, :n, :])
+        np.matmul(stepper.matrices[stepper.piece[k]], state, out=spare[:, :n, :])
         spare[:, :n, :] += stepper.drift[k][:, None]
         state, spare = spare, state
     terminal = np.ascontiguousarray(state[:, :n, :].transpose(0, 2, 1)).reshape(blocks * size, n)
@@ -275,6 +282,46 @@ def simulate(transition, noise_cov, drift, paths, seed=0, statistics=None, histo
     n = transition.shape[0]
     noise_cov = np.asarray(noise_cov, dtype=float).reshape(n, n)
     drift = np.asarray(drift, dtype=float).reshape(-1, n)
+    return simulate_pieces([(transition, noise_cov, drift.shape[0])], drift, paths, seed=seed,
+                           statistics=statistics, histograms=histograms, x0=x0, P0=P0,
+                           log_likelihood=log_likelihood, chunk=chunk, progress=progress,
+                           should_stop=should_stop)
+
+
+def simulate_pieces(pieces, drift, paths, seed=0, statistics=None, histograms=None, x0=None,
+                    P0=None, log_likelihood=False, chunk=None,
+                    progress: Optional[Callable[[float, float, float], None]] = None,
+                    should_stop: Optional[Callable[[], bool]] = None):
+    """
+    Simulate a time-varying chain: ``count`` steps of each ``(A_d, Sigma_d)`` piece in turn.
+
+    ``X_{k+1} = A_{d,k} X_k + d_k + L_k z_k`` with the piece of step k; the rest
+    as :func:`simulate` (which is this function with one piece), the chain KL
+    summed over the pieces with each one's ``Sigma_d``.
+
+    Parameters
+    ----------
+    pieces : sequence of (ndarray (n, n), ndarray (n, n), int)
+        ``(A_d, Sigma_d, count)`` in time order; the counts add up to N.
+    drift : ndarray, shape (N, n)
+        Deterministic per-step increments ``d_k``.
+    paths, seed, statistics, histograms, x0, P0, log_likelihood, chunk, progress, should_stop
+        As for :func:`simulate`.
+
+    Returns
+    -------
+    SimulationResult
+
+    """
+    pieces = [(np.atleast_2d(np.asarray(transition, dtype=float)),
+               np.asarray(noise_cov, dtype=float), int(count))
+              for transition, noise_cov, count in pieces]
+    n = pieces[0][0].shape[0]
+    pieces = [(transition, noise_cov.reshape(n, n), count)
+              for transition, noise_cov, count in pieces]
+    drift = np.asarray(drift, dtype=float).reshape(-1, n)
+    if sum(count for _, _, count in pieces) != drift.shape[0]:
+        raise ValueError('the piece counts must add up to the number of drift rows')
     paths = int(paths)
     if paths < 1:
         raise ValueError('paths must be >= 1')
@@ -282,8 +329,8 @@ def simulate(transition, noise_cov, drift, paths, seed=0, statistics=None, histo
     histograms = dict(histograms or {})
     x0 = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float).reshape(n)
     root = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
-    stepper = _Stepper(transition, noise_cov, drift, x0, P0, log_likelihood)
-    kl = chain_kl(noise_cov, drift) if drift.size else 0.0
+    stepper = _Stepper(pieces, drift, x0, P0, log_likelihood)
+    kl = _pieces_kl(pieces, drift) if drift.size else 0.0
 
     block = block_paths(n)
     per_chunk = max(1, -(-int(chunk or chunk_paths(n, len(statistics) + 1)) // block))
@@ -316,6 +363,17 @@ def simulate(transition, noise_cov, drift, paths, seed=0, statistics=None, histo
             running = result(False).estimates[names[0]]
             progress(done / paths, running.value, running.se)
     return result(True)
+
+
+def _pieces_kl(pieces, drift):
+    """Return the chain KL ``1/2 sum_k d_k^T Sigma_{d,k}^-1 d_k`` over the pieces."""
+    if len(pieces) == 1:
+        return chain_kl(pieces[0][1], drift)
+    parts, start = [], 0
+    for _, noise_cov, count in pieces:
+        parts.append(chain_kl(noise_cov, drift[start:start + count]) if count else 0.0)
+        start += count
+    return math.fsum(parts)
 
 
 def simulate_zoh(chain, inputs, paths, seed=0, statistics=None, **options):

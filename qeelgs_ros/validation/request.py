@@ -77,9 +77,14 @@ class ValidationSetup:
         return self.model.steps
 
     @property
+    def sampled(self):
+        """Return the solver's ``SampledSchedule``: the exact chain, item by item in time."""
+        return self.solver.cache.sampled(self.model.horizon, self.sample_time)
+
+    @property
     def chain(self):
-        """Return the exact ZOH chain of the solver's cache: ``A_d``, ``B_d``, ``Sigma_d``."""
-        return self.solver.cache.sampled(self.model.horizon, self.sample_time).chain
+        """Return the exact ZOH chain of a constant plant: ``A_d``, ``B_d``, ``Sigma_d``."""
+        return self.sampled.chain
 
     @property
     def sd(self):

@@ -37,6 +37,8 @@ CHECKS = {module.NUMBER: module.TITLE for module in MODULES}
 _BY_NUMBER = {module.NUMBER: module for module in MODULES}
 #: Checks that run by default only when the model has its own sample time.
 SAMPLED_ONLY = (feedback.NUMBER,)
+#: Checks that step the time-varying chain of a schedule of segments.
+SCHEDULE_CHECKS = (halfspace.NUMBER,)
 #: The outcomes of a run (:attr:`ValidationReport.status`).
 PASSED, FAILED, INCONCLUSIVE = 'passed', 'failed', 'inconclusive'
 #: Smallest share of the progress scale of a check [path-steps per path per ZOH step].
@@ -138,7 +140,23 @@ def _selected(checks):
 
 
 def _skipped(setup, checks):
-    """Return the default checks that need the model's own sample time, with the reason."""
+    """
+    Return the default checks that do not run, with the reason.
+
+    Check 8 needs the model's own sample time; a schedule of several segments
+    runs the checks of :data:`SCHEDULE_CHECKS` only, and refuses the others
+    when they are selected.
+    """
+    schedule = setup.model.schedule
+    if len(schedule) > 1:
+        reason = (f'the plant is a schedule of {len(schedule)} segments and this check takes '
+                  'one constant plant; check 1 steps the time-varying chain')
+        if checks is not None:
+            for number in _selected(checks):
+                if number not in SCHEDULE_CHECKS:
+                    raise ModelError('checks', f'check {number} ({CHECKS[number]}): {reason}')
+            return {}
+        return {number: reason for number in CHECKS if number not in SCHEDULE_CHECKS}
     if checks is not None or setup.sample_time_given:
         return {}
     return {number: ('the model has no sample time and the feedback policy acts at the '
@@ -196,7 +214,8 @@ def run_validation(solver, p1=None, q1=None, p0=None, q0=None, paths=DEFAULT_PAT
         :class:`Stopped` is raised with ``checks`` (those finished).
     checks : iterable of int, optional
         Subset of 1-8.  By default all, except check 8 when the model has no
-        sample time (listed in :attr:`ValidationReport.skipped`).
+        sample time, and for a schedule of segments all but check 1 (listed in
+        :attr:`ValidationReport.skipped`; selected, they are refused).
     hold_target : bool
         Report the p1 estimate of check 1 as the running estimate throughout.
 

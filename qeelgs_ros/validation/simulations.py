@@ -106,6 +106,9 @@ def simulate_inputs(setup, inputs, paths, seed, tracker, should_stop, log_likeli
     """
     Simulate ZOH ``inputs`` on the setup's chain, with the histogram of ``w^T X_T``.
 
+    The chain is the solver's sampled one, stepped item by item: for a schedule
+    of segments each run's and each straddling step's own ``A_d``, ``B_d``, ``Sigma_d``.
+
     Parameters
     ----------
     setup : ValidationSetup
@@ -137,8 +140,8 @@ def simulate_inputs(setup, inputs, paths, seed, tracker, should_stop, log_likeli
     if statistics is None:
         statistics = {'event': simulation.halfspace(model.w, model.threshold)}
     histograms = {'y': HistogramRequest(simulation.projection(model.w), histogram_edges(setup))}
-    result = simulation.simulate_zoh(
-        setup.chain, inputs, paths, seed=seed, statistics=statistics, histograms=histograms,
+    result = simulation.simulate_zoh_schedule(
+        setup.sampled, inputs, paths, seed=seed, statistics=statistics, histograms=histograms,
         x0=model.x0, P0=model.P0, log_likelihood=log_likelihood,
         progress=tracker.simulation(cost, primary) if tracker else None, should_stop=should_stop)
     if tracker:

@@ -18,7 +18,7 @@ import pytest
 from qeelgs_interfaces.srv import PlanTrajectory
 from qeelgs_ros.params.model_parameters import model_from_parameters
 from qeelgs_ros.params.parameter_file import load_parameter_file
-from qeelgs_ros.params.table import PARAMETERS
+from qeelgs_ros.params.table import PARAMETERS, segment_parameters
 from support.paths import ROOT
 from support.ros_harness import node_command, NodeProcess, ros_env, RosClient
 
@@ -50,11 +50,14 @@ def _expected(spec, flat):
 def test_the_node_reads_what_the_command_line_reads(ros, name):
     path = ODD_NUMBERS_FILE if name == 'odd' else os.path.join(ROOT, 'config', name)
     flat = load_parameter_file(path)
+    # A schedule's segment fields too: the node declares them for the file's segment names.
+    specs = list(PARAMETERS) + [spec for segment in flat.get('system.segments') or []
+                                for spec in segment_parameters(segment)]
     process = NodeProcess(path)
     try:
         with RosClient('test_agreement_client') as client:
             assert client.wait_answering(), process.stderr()
-            names = [spec.name for spec in PARAMETERS]
+            names = [spec.name for spec in specs]
             held = client.get_parameters(names)
             if name == 'odd':
                 # The file's max_plan_steps = 5000 limits the node as it limits qeelgs plan.
@@ -66,12 +69,13 @@ def test_the_node_reads_what_the_command_line_reads(ros, name):
         stderr = process.stderr()
         process.cleanup()
     assert code == 0, stderr
-    for spec in PARAMETERS:
+    for spec in specs:
         assert held[spec.name][1] == _expected(spec, flat), spec.name
     offline = model_from_parameters(flat)
     online = model_from_parameters({name: value for name, (_, value) in held.items()})
     for field in ('A', 'B', 'Sigma', 'w', 'x0'):
         assert np.array_equal(getattr(offline, field), getattr(online, field)), field
+    assert offline.schedule == online.schedule
     assert (offline.horizon, offline.sample_time, offline.threshold) == (
         online.horizon, online.sample_time, online.threshold)
 

@@ -79,6 +79,8 @@ def plain_parameters(flat):
             continue  # required and absent: the file itself is refused
         if spec.kind == 'double_array':
             value = [float(v) for v in np.asarray(value, dtype=float).ravel()]
+        elif spec.kind == 'string_array':
+            value = [str(v) for v in value]
         elif spec.kind == 'double':
             value = float(value)
         else:
@@ -165,9 +167,11 @@ def _matrix(rng, rows, cols, scale=1.0):
 
 
 def dims(values):
-    """(n, m) of a model's values."""
-    n = int(round(math.sqrt(len(values['system.A']))))
-    return n, len(values['system.B']) // n
+    """(n, m) of a model's values (a schedule's: its first segment's)."""
+    segments = values.get('system.segments') or []
+    plant = f'system.{segments[0]}.' if segments else 'system.'
+    n = int(round(math.sqrt(len(values[plant + 'A']))))
+    return n, len(values[plant + 'B']) // n
 
 
 class UpdateGenerator:
@@ -382,8 +386,11 @@ def _plain_value(spec, change):
     """Return the value the node validates, or raise ModelError naming the parameter."""
     from qeelgs_ros.engine import ModelError
     value = change.value
-    if spec.kind == 'double_array' and (value is None or value == []):
+    if spec.kind in ('double_array', 'string_array') and (value is None or value == []):
         return []  # an unset or empty array parameter means "not given" (the node's rule)
+    if spec.kind == 'string_array' and isinstance(value, list) and all(
+            type(v) is str for v in value):
+        return list(value)
     if spec.kind == 'int' and type(value) is int:
         return value
     if spec.kind == 'double' and type(value) in (int, float):
