@@ -297,6 +297,14 @@ class ScheduleGramians:
     schedule of segments answers horizons up to its own, the schedule cut there.
     Thread-safe; keeps the ``size`` most recently used entries of each kind.
 
+    Parameters
+    ----------
+    schedule : Schedule
+    size : int
+        Entries kept of each kind, per segment cache too.
+    caches : sequence of GramianCache, optional
+        The segments' caches when they exist already (shared, one per segment).
+
     Raises
     ------
     ModelError
@@ -305,12 +313,13 @@ class ScheduleGramians:
 
     """
 
-    def __init__(self, schedule, size=32):
+    def __init__(self, schedule, size=32, caches=None):
         self.schedule = schedule
-        caches = []
-        for index, segment in enumerate(schedule.segments):
-            with self._fields(index):
-                caches.append(GramianCache(segment.plant, size))
+        if caches is None:
+            caches = []
+            for index, segment in enumerate(schedule.segments):
+                with self._fields(index):
+                    caches.append(GramianCache(segment.plant, size))
         self.segment_caches = tuple(caches)
         self._horizons = Memo(size)
         self._sampled = Memo(size)

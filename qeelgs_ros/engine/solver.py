@@ -50,8 +50,9 @@ class Solver:
     Parameters
     ----------
     model : Model
-    cache : ScheduleGramians, optional
-        Reused when the plant is the same (a new x0, w or threshold costs nothing).
+    cache : ScheduleGramians or GramianCache, optional
+        Reused when the plant is the same (a new x0, w or threshold costs nothing);
+        a constant plant's ``GramianCache`` is shared as its one segment's.
     max_plan_steps : int, optional
         Largest number of ZOH steps :meth:`plan` computes (default
         :data:`DEFAULT_MAX_PLAN_STEPS`); the command line and the node pass
@@ -65,6 +66,8 @@ class Solver:
     """
 
     def __init__(self, model, cache=None, max_plan_steps=None):
+        if isinstance(cache, GramianCache):  # a constant plant's own cache: shared
+            cache = ScheduleGramians(cache.plant.schedule, caches=(cache,))
         if cache is None or not same_gramians(cache.schedule, model.schedule):
             cache = ScheduleGramians(model.schedule)
         self.model = model
@@ -355,8 +358,10 @@ class Solver:
         def build():
             # Imported on use: scipy.optimize and scipy.interpolate stay out of start-up.
             from .feedback import closed_loop
+            # The constant plant's own SampledGramians: the closed loop takes one chain.
             return closed_loop(self.model, self.cache.effort, self.cache.horizon(
-                terminal.horizon), target, base, w=terminal.w, sampled=sampled, mode=mode,
+                terminal.horizon), target, base, w=terminal.w,
+                sampled=None if sampled is None else sampled.constant, mode=mode,
                 max_command=max_command)
         return self._closed_loops.get(key, build)
 

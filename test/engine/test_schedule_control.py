@@ -9,7 +9,7 @@ schedule, including one cut at a horizon inside a segment.
 from mpmath import mp
 import numpy as np
 import pytest
-from qeelgs_ros.engine import Model, Solver
+from qeelgs_ros.engine import GramianCache, Model, Solver
 from qeelgs_ros.engine.schedule_control import (sampled_zoh_sequence, schedule_control,
                                                 ScheduleControl)
 import scipy.linalg
@@ -137,3 +137,16 @@ def test_a_horizon_inside_a_segment_is_the_cut_schedule():
         energy += 0.5 * float(np.einsum('k,ki,ij,kj->', weights, u, cache.effort.weight, u))
     with mp.workdps(mpr.DPS):
         assert mpr.relative_error(energy, mp.mpf(result.e_min)) <= 1e-11
+
+
+def test_a_constant_plants_gramian_cache_is_shared_by_the_solver():
+    model = Model.create(TWO[0]['A'], TWO[0]['B'], TWO[0]['Sigma'], horizon=1.5, w=[1.0, 0.0],
+                         sample_time=0.1)
+    cache = GramianCache(model)
+    solver = Solver(model, cache)
+    assert solver.cache.segment_caches == (cache,)
+    assert solver.cache.horizon(1.5) is cache.horizon(1.5)
+    assert solver.min_energy(p1=0.9) == Solver(model).min_energy(p1=0.9)
+    # Another plant's cache is not used.
+    other = Model.create(TWO[1]['A'], TWO[1]['B'], TWO[1]['Sigma'], horizon=1.5, w=[1.0, 0.0])
+    assert Solver(other, cache).cache.segment_caches[0] is not cache
