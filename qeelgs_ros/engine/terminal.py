@@ -311,12 +311,17 @@ def _cut_bound(model, horizon):
 
     ``0 <= S <= level I`` (:func:`~qeelgs_ros.engine.control.noise_cut`) and
     ``|e^{A^T s} u| <= e^{mu s}`` with mu the largest eigenvalue of ``(A + A^T) / 2``, so
-    the form is below ``level int_0^T e^{2 mu s} ds``.  0 for a positive definite Sigma.
+    the form is below ``level int_0^T e^{2 mu s} ds``.  For a schedule the largest level
+    and mu over its segments bound every segment's part (the transition of a
+    time-varying plant grows at most at the largest logarithmic norm).  0 for positive
+    definite noise.
     """
-    level = noise_cut(model.Sigma)
+    segments = model.schedule.segments if model.segmented else (model,)
+    level = max(noise_cut(segment.Sigma) for segment in segments)
     if level == 0.0:
         return 0.0
-    mu = _log_norm(np.ascontiguousarray(model.A).tobytes(), model.state_dim)
+    mu = max(_log_norm(np.ascontiguousarray(segment.A).tobytes(), model.state_dim)
+             for segment in segments)
     with np.errstate(over='ignore'):
         growth = horizon if mu == 0.0 else math.expm1(min(2.0 * mu * horizon, 700.0)) / (
             2.0 * mu)

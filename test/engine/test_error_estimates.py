@@ -19,7 +19,9 @@ import pytest
 from qeelgs_ros.engine import Model, ModelError, NumericalLimitError, Solver
 import qeelgs_ros.engine.solver as solver_module
 from qeelgs_ros.engine.solver import ACCURACY_RTOL
+from qeelgs_ros.engine.terminal import _cut_bound
 import support.reference as mpr
+from support.schedule_plants import schedule_of, segment
 
 
 def reference_for(model, steps=None):
@@ -326,3 +328,20 @@ def test_error_estimates_cover_ill_conditioned_noise_with_dependent_inputs():
         snr = Solver(model).snr()
         error = rel(snr.r2, reference_for(model).r2)
         assert 1e-10 < error <= snr.rel_error_estimate <= ACCURACY_RTOL, (index, error)
+
+
+def test_the_noise_cut_of_a_schedule_bounds_every_segment():
+    # A later segment whose Sigma has a rounding-level eigenvalue (cut by the rank
+    # decision) and a growing drift: the first segment's plant alone has no cut at all.
+    c, s = math.cos(0.5), math.sin(0.5)
+    strong, weak = np.array([c, s]), np.array([-s, c])
+    rounding = 0.3 * np.outer(strong, strong) + 1e-17 * np.outer(weak, weak)
+    rounding = 0.5 * (rounding + rounding.T)
+    B = strong[:, None]
+    segments = [segment('calm', 0.5, A=-np.eye(2), B=B, Sigma=0.3 * np.eye(2)),
+                segment('cut', 0.5, A=0.5 * np.eye(2), B=B, Sigma=rounding)]
+    model = Model.from_schedule(schedule_of(segments), w=[1.0, 0.0])
+    first = Model.create(A=-np.eye(2), B=B, Sigma=0.3 * np.eye(2), horizon=1.0, w=[1.0, 0.0])
+    second = Model.create(A=0.5 * np.eye(2), B=B, Sigma=rounding, horizon=1.0, w=[1.0, 0.0])
+    assert _cut_bound(first, 1.0) == 0.0
+    assert _cut_bound(model, 1.0) >= _cut_bound(second, 1.0) > 0.0
