@@ -33,18 +33,26 @@ import numpy as np
 from . import feedback_dp, feedback_hjb
 from .equality import min_energy, quantile_gap
 from .errors import NumericalLimitError
-from .feedback_grid import Grid
+from .feedback_grid import Grid, SAMPLED_RESOLUTION
 from .feedback_policy import FeedbackPolicy
 from .feedback_reduction import (binary_kl, Frame, is_reachable, kappa_range, MODES,
                                  sampled_chain, terminal_frame)
 from .model import ModelError
 from .results import Record
 
-__all__ = ['ClosedLoop', 'closed_loop', 'DP_STEP', 'FeedbackResult', 'sampled_optimum']
+__all__ = ['ClosedLoop', 'closed_loop', 'DP_MIN_STEP', 'DP_STEP', 'dp_step', 'FeedbackResult',
+           'sampled_optimum', 'SMALL_TABLE']
 
-#: Grid spacing of the sampled dynamic program [normalized units]; the error
-#: estimate repeats it at twice the spacing.
-DP_STEP = 0.01
+#: Largest and smallest grid spacing of the sampled dynamic program [normalized units]:
+#: between them, the spacing at which the grid of twice the spacing (the error
+#: estimate's) resolves the median step's noise (:func:`dp_step`).
+DP_STEP = 0.02
+DP_MIN_STEP = 0.01
+#: Tables of at most this many cells (steps x nodes) run on the grid of DP_MIN_STEP and
+#: bracket the multiplier by the wide families (:func:`.feedback_root.family_root`) on
+#: grids nested in it; larger ones start from a local family around the continuous
+#: multiplier on the grid of twice the spacing.
+SMALL_TABLE = 50_000
 #: Two sampled metrics whose chains of the statistic agree to this share one optimum.
 SAME_CHAIN_RTOL = 1e-13
 #: A metric whose chain's gains lie within this (relative to the largest) of the other
@@ -52,6 +60,10 @@ SAME_CHAIN_RTOL = 1e-13
 NEAR_CHAIN_RTOL = 0.05
 #: ... and is accepted when its multiplier lies within this ratio of the other's.
 NEAR_CHAIN_LAMBDA = (0.5, 2.0)
+#: Residual (relative error of the target probability) at which a metric without a
+#: policy stops: its energy is the policy's Lagrangian, stationary in lambda, whose error
+#: is of the order of the square of the residual.
+LAGRANGIAN_RTOL = 1e-7
 
 
 @dataclass(frozen=True)
@@ -156,7 +168,26 @@ class _Sampled:
     chain: feedback_dp.StatisticChain
 
 
-def sampled_optimum(sampled, effort, w, frame, mode, lam_guess=None, grid_step=DP_STEP,
+def dp_step(chain, frame):
+    """
+    Return the grid spacing of the sampled program of a chain [normalized units].
+
+    :data:`DP_MIN_STEP` while the table has at most :data:`SMALL_TABLE` cells;
+    beyond, the largest spacing up to :data:`DP_STEP` at which the median step's
+    standard deviation spans :data:`SAMPLED_RESOLUTION` spacings of the grid of
+    twice the spacing, so that the error estimate's grid also smooths with the
+    sampled Gaussian (no numerical diffusion).
+    """
+    if _grids(frame, DP_MIN_STEP)[0].size * chain.steps <= SMALL_TABLE:
+        return DP_MIN_STEP
+    variance = chain.variance[chain.variance > 0.0]
+    if not variance.size:
+        return DP_MIN_STEP
+    sd = math.sqrt(float(np.median(variance)))
+    return min(DP_STEP, max(DP_MIN_STEP, sd / (2.0 * SAMPLED_RESOLUTION)))
+
+
+def sampled_optimum(sampled, effort, w, frame, mode, lam_guess=None, grid_step=None,
                     keep_policy=True):
     """
     Return the sampled closed-loop optimum of one metric and its policy.
@@ -167,7 +198,8 @@ def sampled_optimum(sampled, effort, w, frame, mode, lam_guess=None, grid_step=D
         The policy's expected energy on the fine grid.
     grid_error : float
         ``|E_h - E_2h|``: the first-order bound (the error is O(h) where the policy
-        switches between pushing and giving up, O(h^2) elsewhere).
+        switches between pushing and giving up, O(h^2) elsewhere), ``E_2h`` the
+        policy's energy on the grid of twice the spacing.
     policy : FeedbackPolicy or None
 
     """
@@ -177,13 +209,22 @@ def sampled_optimum(sampled, effort, w, frame, mode, lam_guess=None, grid_step=D
 
 
 def _grids(frame, grid_step):
-    """Return the fine grid of the program and its nested coarse (2h) and rough (4h) grids."""
+    """
+    Return the fine grid of the program and its coarse (2h) and rough (4h) grids.
+
+    Each has the start as a node, so that none interpolates there (the start of the
+    coarse grid is the error estimate's reference point).
+    """
     margin = 9.0 + 6.0 * math.sqrt(frame.spread)
-    fine = Grid.covering(min(frame.start, 0.0), max(frame.start, 0.0), step=grid_step,
-                         margin=margin, anchor=frame.start)
-    coarse = Grid(start=fine.start, step=2.0 * fine.step, size=(fine.size + 1) // 2)
-    rough = Grid(start=fine.start, step=4.0 * fine.step, size=(fine.size + 3) // 4)
-    return fine, coarse, rough
+    low, high = min(frame.start, 0.0), max(frame.start, 0.0)
+    return tuple(Grid.covering(low, high, step=factor * grid_step, margin=margin,
+                               anchor=frame.start) for factor in (1.0, 2.0, 4.0))
+
+
+def _nested(fine):
+    """Return the grids of spacing 2h and 4h nested in ``fine`` (same first node)."""
+    return (Grid(start=fine.start, step=2.0 * fine.step, size=(fine.size + 1) // 2),
+            Grid(start=fine.start, step=4.0 * fine.step, size=(fine.size + 3) // 4))
 
 
 def _sampled_optimum(sampled, effort, w, frame, mode, lam_guess, grid_step, keep_policy,
@@ -197,7 +238,7 @@ def _sampled_optimum(sampled, effort, w, frame, mode, lam_guess, grid_step, keep
     """
     chain, statistic, directions, rates, weight, _ = sampled_chain(sampled, effort, w, mode)
     target = frame.target
-    fine, coarse, rough_grid = _grids(frame, grid_step)
+    fine, coarse, rough_grid = _grids(frame, grid_step or dp_step(chain, frame))
     if fine.size * chain.steps > feedback_dp.MAX_TABLE:
         raise ModelError('sample_time', f'the policy table of {chain.steps} steps x '
                          f'{fine.size} grid nodes exceeds {feedback_dp.MAX_TABLE} entries; '
@@ -212,25 +253,34 @@ def _sampled_optimum(sampled, effort, w, frame, mode, lam_guess, grid_step, keep
     if lam_guess is None:
         lam_guess = _log_ratio(target, frame.base) / max(float(chain.gain.sum()),
                                                          np.finfo(float).tiny)
-    # Coarse to fine: the root on the grid of spacing 2h (which the error estimate
-    # needs anyway) starts Newton steps on the fine grid; the dual V - lambda q1 is
-    # stationary in lambda, so the coarse value at the fine root is interpolated.
+    # Coarse to fine: the root on a grid of spacing 2h starts Newton steps on the fine
+    # grid.  A small table brackets it by wide families on grids nested in the fine one
+    # and estimates the grid error by one more sweep on the coarse grid; a large one
+    # starts from a local family on the coarse grid, whose Lagrangian (stationary in
+    # lambda) is the coarse energy at the fine root.
+    small = fine.size * chain.steps <= SMALL_TABLE
+    search_grids = _nested(fine) if small else (coarse, rough_grid)
     try:
-        coarse_root = feedback_dp.search(chain, coarse, frame.start, frame.spread, target.q,
-                                         target.p, lam_guess, rough=rough_grid)
+        coarse_root = feedback_dp.search(chain, search_grids[0], frame.start, frame.spread,
+                                         target.q, target.p, lam_guess, rough=search_grids[1],
+                                         local=not small)
     except ArithmeticError:
         coarse_root = None
     if coarse_root is None:
         exact = feedback_dp.solve(chain, fine, frame.start, frame.spread, target.q, target.p,
                                   lam_guess, keep_policy=keep_policy)
-        rough = _coarse_dual(chain, coarse, frame, exact.lam)
         slope = math.nan
     else:
         exact = feedback_dp.solve(chain, fine, frame.start, frame.spread, target.q, target.p,
                                   math.exp(coarse_root.log_lam), keep_policy=keep_policy,
                                   slope=coarse_root.slope)
+        # The fine grid's secant slope, when there is one, is the better start for
+        # the other metric's Newton steps.
+        slope = exact.slope if exact.slope < 0.0 else coarse_root.slope
+    if coarse_root is None or small:
+        rough = _coarse_dual(chain, coarse, frame, exact.lam)
+    else:
         rough = coarse_root.dual(math.log(exact.lam))
-        slope = coarse_root.slope
     policy = None
     if keep_policy:
         tables = exact.tables
@@ -246,10 +296,11 @@ def _sampled_optimum(sampled, effort, w, frame, mode, lam_guess, grid_step, keep
 
 
 def _coarse_dual(chain, coarse, frame, lam):
-    """Return the dual value ``V - lambda q1`` on the coarse grid at ``lam``."""
+    """Return the policy's Lagrangian ``E + lambda (q - q1)`` on the coarse grid at ``lam``."""
     tables = feedback_dp.backward(chain, coarse, lam)
-    return float(feedback_dp.at_start(coarse, tables.value, frame.start,
-                                      frame.spread)[0]) - lam * frame.target.q
+    cost, miss = feedback_dp.at_start(coarse, np.stack([tables.cost, tables.miss]),
+                                      frame.start, frame.spread)
+    return float(cost) + lam * (float(miss) - frame.target.q)
 
 
 def _sampled_from(known, chain, fine, coarse, frame):
@@ -269,13 +320,17 @@ def _sampled_from(known, chain, fine, coarse, frame):
             and difference <= NEAR_CHAIN_RTOL * largest):
         raise ArithmeticError('the chains are not close')
     target = frame.target
+    # lambda scales as 1 / gain when all gains scale alike: the start of the Newton steps.
+    guess = known.lam * float(known.chain.gain.sum()) / max(float(chain.gain.sum()),
+                                                            np.finfo(float).tiny)
     exact = feedback_dp.solve(chain, fine, frame.start, frame.spread, target.q, target.p,
-                              known.lam, slope=known.slope)
+                              guess, slope=known.slope, tolerance=LAGRANGIAN_RTOL)
     ratio = exact.lam / known.lam
     if not NEAR_CHAIN_LAMBDA[0] < ratio < NEAR_CHAIN_LAMBDA[1]:
         raise ArithmeticError('the multiplier moved too far for Newton steps')
+    energy = exact.energy + exact.lam * (exact.miss - target.q)
     rough = _coarse_dual(chain, coarse, frame, exact.lam)
-    return _Sampled(energy=exact.energy, grid_error=abs(exact.energy - rough), policy=None,
+    return _Sampled(energy=energy, grid_error=abs(energy - rough), policy=None,
                     lam=exact.lam, slope=known.slope, chain=chain)
 
 
@@ -286,7 +341,7 @@ def _same_chain(first, second):
 
 
 def closed_loop(model, effort, horizon_gramians, target, base, w=None, sampled=None,
-                mode='zoh', max_command=None, metrics=MODES, grid_step=DP_STEP):
+                mode='zoh', max_command=None, metrics=MODES, grid_step=None):
     """
     Answer the closed-loop question for one target: energies, bounds and the policy.
 
@@ -312,8 +367,9 @@ def closed_loop(model, effort, horizon_gramians, target, base, w=None, sampled=N
         Elementwise clipping of the policy's commands; its effect is evaluated.
     metrics : sequence of str
         Sampled metrics whose optimum is computed (``mode`` always is).
-    grid_step : float
-        Spacing of the sampled dynamic program's grid [normalized units].
+    grid_step : float, optional
+        Spacing of the sampled dynamic program's grid [normalized units]; by
+        default :func:`dp_step` of the chain.
 
     Returns
     -------

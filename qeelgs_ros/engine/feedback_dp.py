@@ -29,12 +29,13 @@ import math
 from typing import Optional
 
 import numpy as np
+import scipy.ndimage
 import scipy.optimize
 from scipy.special import ndtr
 
 from .feedback_grid import cubic, cubic_rows, Grid, hat_kernel, smooth, Smoother, step_kernel
 from .feedback_memo import array_key, Memo
-from .feedback_root import family_root, residual_function
+from .feedback_root import family_root, local_root, residual_function
 
 __all__ = ['at_start', 'backward', 'DpSolution', 'evaluate', 'search', 'smoothers', 'solve',
            'StatisticChain', 'Tables']
@@ -52,6 +53,8 @@ MAX_TABLE = 40_000_000
 _BLOCK = 1 << 21
 #: Widest window of the direct search; a wider reach uses repeated bisection.
 WINDOW_LIMIT = 97
+#: Jumps searched at every node before the bound on farther ones is checked.
+LOCAL_RADIUS = 3
 #: Longest chain whose transition kernels are memoized (each step keeps a spectrum).
 MEMO_STEPS = 1000
 #: Transition kernels of the chains (they depend on the plant, dt and the grid alone);
@@ -184,6 +187,42 @@ def _monotone_argmin(expected, step, gain):
     return best
 
 
+def _window_argmin(padded, radius, size, step, gain):
+    """
+    Leftmost ``argmin_{|j| <= radius} (j h)^2 / (2 b) + W_{i + j}`` (the jump j) at every node.
+
+    ``padded`` holds W extended by ``radius`` end values on each side.  The jumps
+    within :data:`LOCAL_RADIUS` are searched first; a node whose local minimum lies
+    below ``min_{|j| <= radius} W_{i + j} + ((LOCAL_RADIUS + 1) h)^2 / (2 b)``, a bound
+    of every farther candidate, has its global minimizer there; the others search
+    the whole window.  The result is that of the whole-window search.
+    """
+    local = min(radius, LOCAL_RADIUS)
+    offsets = np.arange(-local, local + 1)
+    quadratic = (offsets * step) ** 2 / (2.0 * gain)
+    inner = padded[:, radius - local:radius + local + size]
+    window = np.lib.stride_tricks.sliding_window_view(inner, offsets.size, axis=1)
+    candidates = window + quadratic
+    best = np.argmin(candidates, axis=2)
+    jump = best - local
+    if local == radius:
+        return jump
+    lowest = np.take_along_axis(candidates, best[..., np.newaxis], axis=2)[..., 0]
+    reach = scipy.ndimage.minimum_filter1d(padded, 2 * radius + 1, axis=1, mode='nearest')
+    bound = reach[:, radius:radius + size] + ((local + 1) * step) ** 2 / (2.0 * gain)
+    row, node = np.nonzero(lowest >= bound)
+    if row.size:
+        offsets = np.arange(-radius, radius + 1)
+        quadratic = (offsets * step) ** 2 / (2.0 * gain)
+        block = max(1, _BLOCK // offsets.size)
+        for first in range(0, row.size, block):
+            rows_, nodes = row[first:first + block], node[first:first + block]
+            values = padded[rows_[:, np.newaxis], nodes[:, np.newaxis] + np.arange(
+                offsets.size)] + quadratic
+            jump[rows_, nodes] = np.argmin(values, axis=1) - radius
+    return jump
+
+
 def _minimize(grid, expected, gain):
     """
     Return ``(value, alpha)`` of ``min_z (z - z_i)^2 / (2 b) + W(z)`` at every node.
@@ -199,27 +238,22 @@ def _minimize(grid, expected, gain):
     rows, size = expected.shape
     span = float((expected.max(axis=1) - expected.min(axis=1)).max())
     radius = int(math.ceil(math.sqrt(2.0 * gain * span) / step)) + 1
-    if 2 * radius + 1 > WINDOW_LIMIT:
+    wide = 2 * radius + 1 > WINDOW_LIMIT
+    if wide:
         jump = _monotone_argmin(expected, step, gain) - np.arange(size)
-    else:
-        padded = np.concatenate([np.repeat(expected[:, :1], radius, axis=1), expected,
-                                 np.repeat(expected[:, -1:], radius, axis=1)], axis=1)
-        offsets = np.arange(-radius, radius + 1)
-        quadratic = (offsets * step) ** 2 / (2.0 * gain)
-        best = np.empty((rows, size), dtype=int)
-        block = max(1, _BLOCK // (offsets.size * rows))
-        window = np.lib.stride_tricks.sliding_window_view(padded, offsets.size, axis=1)
-        for first in range(0, size, block):
-            last = min(size, first + block)
-            best[:, first:last] = np.argmin(window[:, first:last] + quadratic, axis=2)
-        # A node beyond an end (the end's value, farther away) never wins: i + jump
-        # lies on the grid.
-        jump = best - radius
-    padded = np.concatenate([expected[:, :1], expected, expected[:, -1:]], axis=1)
-    centre = np.arange(size) + jump + 1
-    below = np.take_along_axis(padded, centre - 1, axis=1)
-    middle = np.take_along_axis(padded, centre, axis=1)
-    above = np.take_along_axis(padded, centre + 1, axis=1)
+        radius = 1
+    width = size + 2 * radius
+    # Extended by the end values: a node beyond an end (the end's value, farther away)
+    # never wins, so i + jump lies on the grid and its neighbours are in the padding.
+    padded = np.empty((rows, width))
+    padded[:, radius:radius + size] = expected
+    padded[:, :radius] = expected[:, :1]
+    padded[:, radius + size:] = expected[:, -1:]
+    if not wide:
+        jump = _window_argmin(padded, radius, size, step, gain)
+    centre = (jump + (np.arange(size) + radius)) + (width * np.arange(rows))[:, np.newaxis]
+    flat = padded.ravel()
+    below, middle, above = flat[centre - 1], flat[centre], flat[centre + 1]
     curvature = below - 2.0 * middle + above
     slope = below - above
     distance = jump * step
@@ -350,6 +384,9 @@ class DpSolution:
     tables : Tables
         With the policy when it was kept.
     grid : Grid
+    slope : float
+        Secant slope of the residual in ``log lambda`` between the last two
+        evaluations on this grid (nan after a single one).
 
     """
 
@@ -359,22 +396,28 @@ class DpSolution:
     hit: float
     tables: Tables
     grid: Grid
+    slope: float = math.nan
 
 
 def _sweep(chain, grid, log_lams, start, spread, residual, target_miss):
     lams = np.exp(log_lams)
     tables = backward(chain, grid, lams)
-    rows = np.concatenate([tables.value, tables.miss, tables.hit])
-    value, miss, hit = at_start(grid, rows, start, spread).reshape(3, lams.size)
-    return residual(miss, hit), value - lams * target_miss
+    rows = np.concatenate([tables.cost, tables.miss, tables.hit])
+    cost, miss, hit = at_start(grid, rows, start, spread).reshape(3, lams.size)
+    # The policy's Lagrangian: its energy where the constraint holds, stationary in lambda.
+    return residual(miss, hit), cost + lams * (miss - target_miss)
 
 
-def search(chain, grid, start, spread, target_miss, target_hit, lam_guess, rough=None):
+def search(chain, grid, start, spread, target_miss, target_hit, lam_guess, rough=None,
+           local=True):
     """
     Find the multiplier on one grid by family sweeps (no policy kept).
 
-    See :func:`.feedback_root.family_root`; the wide first sweep runs on the
-    grid ``rough`` (coarser, same interval) when it is given.
+    With ``local``, first local families around ``lam_guess``
+    (:func:`.feedback_root.local_root`); when they do not bracket the root, and
+    without ``local``, :func:`.feedback_root.family_root`, whose wide first sweep
+    runs on the grid ``rough`` (coarser, same interval) when it is given.  The
+    duals are the policy's Lagrangian ``E + lambda (q - q1)``.
 
     Returns
     -------
@@ -388,11 +431,12 @@ def search(chain, grid, start, spread, target_miss, target_hit, lam_guess, rough
 
     def narrow(log_lams):
         return _sweep(chain, grid, log_lams, start, spread, residual, target_miss)
-    return family_root(wide, narrow, math.log(max(lam_guess, 1e-12)))
+    centre = math.log(max(lam_guess, 1e-12))
+    return (local and local_root(narrow, centre)) or family_root(wide, narrow, centre)
 
 
 def solve(chain, grid, start, spread, target_miss, target_hit, lam_guess, keep_policy=False,
-          slope=None):
+          slope=None, tolerance=PROBABILITY_RTOL):
     """
     Find lambda so that the optimal policy's probability is the target, on one grid.
 
@@ -401,7 +445,8 @@ def solve(chain, grid, start, spread, target_miss, target_hit, lam_guess, keep_p
     of ``log lambda``: Newton steps from ``lam_guess`` with the derivative
     ``slope`` (from :func:`search` on a coarser grid) and then the secant, or,
     without a slope or when that fails, the secant method from ``lam_guess`` (a
-    bracketing search when that fails too).
+    bracketing search when that fails too).  ``tolerance`` bounds the residual
+    (:data:`PROBABILITY_RTOL` by default).
 
     Returns
     -------
@@ -410,6 +455,7 @@ def solve(chain, grid, start, spread, target_miss, target_hit, lam_guess, keep_p
     """
     residual_of = residual_function(target_miss, target_hit)
     last = {}
+    history = []
 
     def residual(log_lam):
         lam = math.exp(log_lam)
@@ -419,22 +465,28 @@ def solve(chain, grid, start, spread, target_miss, target_hit, lam_guess, keep_p
         energy, miss, hit = at_start(grid, np.stack(rows), start, spread)
         last.update(lam=lam, tables=tables, energy=float(energy), miss=float(miss),
                     hit=float(hit))
-        return float(residual_of(miss, hit))
+        history.append((log_lam, float(residual_of(miss, hit))))
+        return history[-1][1]
 
     def solution():
+        slope = math.nan
+        if len(history) > 1:
+            (x0, r0), (x1, r1) = history[-2:]
+            if x1 != x0 and math.isfinite(r1 - r0):
+                slope = (r1 - r0) / (x1 - x0)
         return DpSolution(lam=last['lam'], energy=last['energy'], miss=last['miss'],
-                          hit=last['hit'], tables=last['tables'], grid=grid)
+                          hit=last['hit'], tables=last['tables'], grid=grid, slope=slope)
 
     x1 = math.log(max(lam_guess, 1e-12))
     if slope is not None and math.isfinite(slope) and slope < 0.0:
         r1 = residual(x1)
-        if abs(r1) <= PROBABILITY_RTOL:
+        if abs(r1) <= tolerance:
             return solution()
         x0, r0 = x1, r1
         x1 = x0 - r0 / slope
         r1 = residual(x1)
         for _ in range(NEWTON_STEPS):
-            if abs(r1) <= PROBABILITY_RTOL:
+            if abs(r1) <= tolerance:
                 return solution()
             if not (math.isfinite(r0) and math.isfinite(r1)) or r1 == r0:
                 break
@@ -450,7 +502,7 @@ def solve(chain, grid, start, spread, target_miss, target_hit, lam_guess, keep_p
             break
         x0, x1 = x1, x1 - r1 * (x1 - x0) / (r1 - r0)
         r0, r1 = r1, residual(x1)
-        if abs(r1) <= PROBABILITY_RTOL:
+        if abs(r1) <= tolerance:
             converged = True
             break
     if not converged:

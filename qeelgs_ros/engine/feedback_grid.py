@@ -34,7 +34,7 @@ KERNEL_WIDTH = 8.5
 #: Half-width of the grid beyond the threshold and the start [normalized units].
 GRID_MARGIN = 9.0
 #: Standard deviations per grid step from which a step uses the sampled Gaussian kernel.
-SAMPLED_RESOLUTION = 2.0
+SAMPLED_RESOLUTION = 1.0
 #: Default grid spacing [normalized units]; the solvers refine from it.
 GRID_STEP = 0.02
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
@@ -218,20 +218,22 @@ def cubic_rows(grid, values, z):
 
     """
     fields, rows, size = values.shape
-    padded = np.concatenate([np.repeat(values[..., :1], 2, axis=-1), values,
-                             np.repeat(values[..., -1:], 3, axis=-1)], axis=-1)
     width = size + 5
+    padded = np.empty((fields, rows, width))
+    padded[..., 2:size + 2] = values
+    padded[..., :2] = values[..., :1]
+    padded[..., size + 2:] = values[..., -1:]
     position = np.clip((z - grid.start) / grid.step, -1.0, grid.size)
-    index = np.floor(position).astype(int)
+    index = np.floor(position)
     t = position - index
     tp, tm, tmm = t + 1.0, t - 1.0, t - 2.0
     weights = np.stack([-t * tm * tmm / 6.0, tp * tm * tmm / 2.0,
-                        -tp * t * tmm / 2.0, tp * t * tm / 6.0], axis=1)
-    columns = (index[:, np.newaxis, :] + np.arange(1, 5)[:, np.newaxis]
-               + width * np.arange(rows)[:, np.newaxis, np.newaxis])
-    gathered = padded.reshape(fields, rows * width)[:, columns]
-    return (gathered[:, :, 0] * weights[:, 0] + gathered[:, :, 1] * weights[:, 1]
-            + gathered[:, :, 2] * weights[:, 2] + gathered[:, :, 3] * weights[:, 3])
+                        -tp * t * tmm / 2.0, tp * t * tm / 6.0])
+    columns = (index.astype(np.intp) + (width * np.arange(rows) + 1)[:, np.newaxis]
+               + np.arange(4)[:, np.newaxis, np.newaxis])
+    gathered = np.take(padded.reshape(fields, rows * width), columns, axis=1)
+    return (gathered[:, 0] * weights[0] + gathered[:, 1] * weights[1]
+            + gathered[:, 2] * weights[2] + gathered[:, 3] * weights[3])
 
 
 def _edge_pad(values, left, right):

@@ -20,8 +20,8 @@ import numpy as np
 import scipy.interpolate
 import scipy.optimize
 
-__all__ = ['family_root', 'FAMILY_SIZE', 'FINE_SPACING', 'residual_function', 'Search',
-           'SPACING']
+__all__ = ['family_root', 'FAMILY_SIZE', 'FINE_SPACING', 'local_root', 'LOCAL_SIZE',
+           'LOCAL_SPACING', 'residual_function', 'Search', 'SPACING']
 
 #: Multipliers of the wide sweep and their spacing in ``log lambda``.
 FAMILY_SIZE = 7
@@ -29,6 +29,9 @@ SPACING = 0.4
 #: Spacing of the three multipliers of the narrow sweep in ``log lambda``.
 FINE_SPACING = 2e-3
 _SHIFTS = 40
+#: Multipliers of the local family around a close guess and their spacing in ``log lambda``.
+LOCAL_SIZE = 5
+LOCAL_SPACING = 0.08
 
 
 def residual_function(target_miss, target_hit):
@@ -62,8 +65,8 @@ class Search:
         Root in ``log lambda``.
     slope : float
         Derivative of the residual in ``log lambda`` there (< 0; nan if unknown).
-    points, duals : ndarray, shape (3,)
-        ``log lambda`` and the dual values ``V - lambda q1`` of the narrow sweep.
+    points, duals : ndarray, shape (F,)
+        ``log lambda`` and the dual values of the last family (3 or :data:`LOCAL_SIZE`).
 
     """
 
@@ -78,8 +81,9 @@ class Search:
         return math.exp(self.log_lam)
 
     def dual(self, log_lam):
-        """Quadratic interpolant of the dual value at ``log lambda`` (near the root)."""
-        return float(np.polyval(np.polyfit(self.points - self.log_lam, self.duals, 2),
+        """Polynomial interpolant of the dual value at ``log lambda`` (near the root)."""
+        degree = min(self.points.size - 1, 4)
+        return float(np.polyval(np.polyfit(self.points - self.log_lam, self.duals, degree),
                                 log_lam - self.log_lam))
 
 
@@ -133,3 +137,51 @@ def family_root(wide, narrow, centre):
     else:
         shift = -c / b if b < 0.0 else 0.0
     return Search(log_lam=root + shift, slope=2.0 * a * shift + b, points=points, duals=duals)
+
+
+def local_root(sweep, centre, spacing=LOCAL_SPACING, size=LOCAL_SIZE, attempts=3):
+    """
+    Return the :class:`Search` of the root from a family around a close guess, or None.
+
+    The family of ``size`` multipliers ``spacing`` apart in ``log lambda`` around
+    ``centre`` (from the continuous optimum or another metric's root) gives the
+    root by a cubic spline of the residual (about 1e-6 at the default spacing),
+    its slope, and the duals near it.  A family that does not bracket the root
+    moves to where the secant through its nearest end points puts it (at most
+    ``attempts`` families).  None when that fails or the residual is not finite
+    and decreasing on a family: the caller then searches with :func:`family_root`.
+
+    Parameters
+    ----------
+    sweep : callable
+        ``sweep(log_lams) -> (residuals, duals)``.
+    centre : float
+        Guess of ``log lambda``.
+    spacing, size : float, int
+        Of the family.
+    attempts : int
+        Families swept at most.
+
+    """
+    offsets = spacing * (np.arange(size) - (size - 1) / 2.0)
+    for _ in range(attempts):
+        points = centre + offsets
+        values, duals = sweep(points)
+        if not (np.isfinite(values).all() and (np.diff(values) < 0.0).all()):
+            return None
+        if values[0] >= 0.0 >= values[-1]:
+            break
+        end = -1 if values[-1] > 0.0 else 0
+        slope = (values[-1] - values[-2]) / spacing if end else (values[1] - values[0]) / spacing
+        # The secant's root, kept within a few family widths of the family.
+        shift = float(np.clip(-values[end] / slope, -4.0 * size * spacing, 4.0 * size * spacing))
+        centre = points[end] + shift
+    else:
+        return None
+    spline = scipy.interpolate.CubicSpline(points, values)
+    crossing = max(int(np.flatnonzero(values <= 0.0)[0]), 1)
+    root = scipy.optimize.brentq(spline, points[crossing - 1], points[crossing], xtol=1e-14)
+    slope = float(spline(root, 1))
+    if not slope < 0.0:
+        return None
+    return Search(log_lam=root, slope=slope, points=points, duals=np.asarray(duals))
