@@ -26,7 +26,7 @@ baseline is solved in the mirrored frame ``z = -(y - a) / s0``.
 
 from dataclasses import dataclass
 import math
-from typing import Optional
+from typing import Optional, Union
 
 import numpy as np
 
@@ -34,7 +34,7 @@ from . import feedback_dp, feedback_hjb
 from .equality import min_energy, quantile_gap
 from .errors import NumericalLimitError
 from .feedback_grid import Grid, SAMPLED_RESOLUTION
-from .feedback_policy import FeedbackPolicy
+from .feedback_policy import command_limits, FeedbackPolicy
 from .feedback_reduction import (binary_kl, Frame, is_reachable, kappa_range, MODES,
                                  sampled_chain, terminal_frame)
 from .model import ModelError
@@ -77,8 +77,9 @@ class FeedbackResult(Record):
     system with feedback at the samples (``*_grid_error`` their grid error
     estimates).  ``kl_floor`` is ``kl(p1 || p0)`` (``kappa_min kl`` with an
     explicit R); ``feedback_ratio = e_min_feedback / e_min``.  With
-    ``max_command`` the policy's commands are clipped and ``p1_clipped``,
-    ``q1_clipped``, ``energy_clipped`` are what it then reaches and costs.
+    ``max_command`` (a limit for every input, or one per input) the policy's
+    commands are limited to that box and ``p1_clipped``, ``q1_clipped``,
+    ``energy_clipped`` are what it then reaches and costs.
     """
 
     feasible: bool
@@ -107,7 +108,7 @@ class FeedbackResult(Record):
     e_min_feedback_discrete_grid_error: Optional[float] = None
     e_min_zoh: Optional[float] = None
     e_min_discrete: Optional[float] = None
-    max_command: Optional[float] = None
+    max_command: Optional[Union[float, tuple]] = None
     p1_clipped: Optional[float] = None
     q1_clipped: Optional[float] = None
     energy_clipped: Optional[float] = None
@@ -363,8 +364,10 @@ def closed_loop(model, effort, horizon_gramians, target, base, w=None, sampled=N
         ``GramianCache.sampled(T, dt)``: with it, the sampled optima and the policy.
     mode : {'zoh', 'discrete'}
         Metric of the returned policy.
-    max_command : float, optional
-        Elementwise clipping of the policy's commands; its effect is evaluated.
+    max_command : float or sequence of float, optional
+        Limits ``|U_i| <= c_i`` of the policy's commands (a number: every input's);
+        the multiplier saturates so that the command stays in the box along its
+        direction, and the effect is evaluated.
     metrics : sequence of str
         Sampled metrics whose optimum is computed (``mode`` always is).
     grid_step : float, optional
@@ -378,8 +381,7 @@ def closed_loop(model, effort, horizon_gramians, target, base, w=None, sampled=N
     """
     if mode not in MODES:
         raise ModelError('mode', f'must be one of {", ".join(MODES)}, got {mode!r}')
-    if max_command is not None and not max_command > 0.0:
-        raise ModelError('max_command', f'must be > 0, got {max_command!r}')
+    max_command = command_limits(max_command, model.input_dim)
     w = model.w if w is None else np.asarray(w, dtype=float)
     horizon = horizon_gramians.horizon
     frame = terminal_frame(model, horizon_gramians, target, base, w)

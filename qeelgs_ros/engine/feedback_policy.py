@@ -4,18 +4,65 @@ A sampled closed-loop policy: the table of the dynamic program, applied to state
 :func:`.feedback_dp.solve` tabulates ``alpha_k(z)`` on its grid; the policy maps a
 state estimate ``x`` at step k to the command ``U_k = alpha_k(y_k) gain g_k``
 (``y_k = c_k^T x``), gives the success probability ``P(y_N >= a | y_k)`` under
-itself, clips commands, and evaluates itself exactly on the chain.
+itself, clips commands to a box of per-input limits, and evaluates itself
+exactly on the chain.
+
+Clipping keeps the reduction: the command of step k lies along the fixed
+direction ``d_k = gain g_k``, so the box ``|U_i| <= c_i`` is the interval
+``|alpha| <= a_k = min_i c_i / |d_{k,i}|`` of the multiplier, and the clipped
+policy is again a function of ``y_k`` alone (``alpha`` saturated at ``+-a_k``),
+whose shift ``g_k^T B_d U_k`` and energy the chain evaluates exactly.
 """
 
 from dataclasses import dataclass, replace
-from typing import Optional
+import functools
+from typing import Optional, Union
 
 import numpy as np
 
+from .errors import ModelError
 from .feedback_dp import at_start, evaluate, StatisticChain
 from .feedback_grid import Grid
 
-__all__ = ['FeedbackPolicy']
+__all__ = ['command_limits', 'FeedbackPolicy']
+
+
+def command_limits(max_command, input_dim):
+    """
+    Check ``max_command``: one limit for every input, or one per input.
+
+    Parameters
+    ----------
+    max_command : float, sequence of float, or None
+        Limits ``|U_i| <= c_i`` (> 0, finite); a number applies to every input.
+    input_dim : int
+        m.
+
+    Returns
+    -------
+    float, tuple of float, or None
+        The limit as given (a sequence as a tuple).
+
+    Raises
+    ------
+    ModelError
+        ``max_command``: not numbers, the wrong length, or not finite and > 0.
+
+    """
+    if max_command is None:
+        return None
+    if isinstance(max_command, (bool, np.bool_, str, bytes)):
+        raise ModelError('max_command', f'expected numbers, got {max_command!r:.40}')
+    try:
+        limits = np.asarray(max_command, dtype=float)
+    except (TypeError, ValueError):
+        raise ModelError('max_command', f'expected numbers, got {max_command!r:.40}') from None
+    if limits.ndim > 1 or (limits.ndim == 1 and limits.size != input_dim):
+        raise ModelError('max_command', f'expected one number or {input_dim} (one per input), '
+                         f'got {limits.size}')
+    if not (np.isfinite(limits).all() and (limits > 0.0).all()):
+        raise ModelError('max_command', f'must be finite and > 0, got {limits.tolist()}')
+    return float(limits) if limits.ndim == 0 else tuple(float(c) for c in limits)
 
 
 @dataclass(frozen=True, eq=False)
@@ -24,8 +71,9 @@ class FeedbackPolicy:
     A sampled closed-loop policy: ``U_k = alpha_k(y_k) gain g_k`` with ``y_k = c_k^T x``.
 
     ``alpha`` is tabulated on a uniform grid of ``z = sign (y - offset) / scale``
-    and interpolated linearly; commands are clipped elementwise to
-    ``[-max_command, max_command]`` when that is set.
+    and interpolated linearly; with ``max_command`` the multiplier saturates at
+    ``+-a_k`` so that the command stays in the box ``|U_i| <= c_i`` along its
+    direction (the limiting entry exactly at its limit).
 
     Attributes
     ----------
@@ -48,7 +96,8 @@ class FeedbackPolicy:
         Per-step energy weight (``dt M`` or ``M_d``).
     offset, scale, sign : float
         ``z = sign (y - offset) / scale``.
-    max_command : float or None
+    max_command : float, tuple of float, or None
+        Limits of the inputs (a number: the same for all), as given.
 
     """
 
@@ -66,7 +115,7 @@ class FeedbackPolicy:
     offset: float
     scale: float
     sign: float
-    max_command: Optional[float] = None
+    max_command: Optional[Union[float, tuple]] = None
 
     @property
     def steps(self):
@@ -74,10 +123,46 @@ class FeedbackPolicy:
         return self.alpha.shape[0]
 
     def with_max_command(self, max_command):
-        """Return the same policy with its commands clipped to ``+-max_command`` (None: off)."""
-        if max_command is not None and not max_command > 0.0:
-            raise ValueError('max_command must be > 0')
-        return replace(self, max_command=max_command)
+        """Return the same policy with its commands limited to ``max_command`` (None: off)."""
+        return replace(self, max_command=command_limits(max_command, self.directions.shape[1]))
+
+    @functools.cached_property
+    def limits(self):
+        """Return ``c``, shape (m,), or None."""
+        if self.max_command is None:
+            return None
+        return np.broadcast_to(np.asarray(self.max_command, dtype=float),
+                               (self.directions.shape[1],)).copy()
+
+    @functools.cached_property
+    def alpha_limits(self):
+        """
+        Return ``a_k = min_i c_i / |d_{k,i}|`` and the limiting input of every step.
+
+        Returns
+        -------
+        bound : ndarray, shape (N,)
+            Largest physical ``|alpha|`` whose command lies in the box (inf: d_k = 0).
+        binding : ndarray of int, shape (N,)
+            The input i that reaches its limit first.
+
+        """
+        with np.errstate(divide='ignore'):
+            ratios = self.limits / np.abs(self.directions)
+        binding = np.argmin(ratios, axis=1)
+        return ratios[np.arange(self.steps), binding], binding
+
+    def _limited(self, k, alpha):
+        """Commands of physical multipliers ``alpha`` (shape (P,)) at step k, in the box."""
+        bound, binding = self.alpha_limits
+        saturated = np.abs(alpha) > bound[k]
+        u = np.clip(alpha, -bound[k], bound[k])[:, np.newaxis] * self.directions[k]
+        limits = self.limits
+        u = np.clip(u, -limits, limits)
+        j = binding[k]
+        # The limiting input exactly at its limit (the product above may miss it by an ulp).
+        u[saturated, j] = np.copysign(limits[j], alpha[saturated] * self.directions[k, j])
+        return u
 
     def normalized(self, k, y):
         """``z = sign (y - offset) / scale`` of a statistic value (or array)."""
@@ -120,18 +205,17 @@ class FeedbackPolicy:
             index = int(position)
             low = row[index]
             value = low + (position - index) * (row[index + 1] - low)
-        u = (self.sign * value / self.scale) * self.directions[k]
+        alpha = self.sign * value / self.scale
         if self.max_command is not None:
-            u = np.clip(u, -self.max_command, self.max_command)
-        return u
+            return self._limited(k, np.array([alpha]))[0]
+        return alpha * self.directions[k]
 
     def commands(self, k, states):
         """Return the commands of many states at step k: (paths, n) -> (paths, m)."""
         alpha = self.multiplier(k, self.statistic_at(k, states))
-        u = alpha[:, np.newaxis] * self.directions[k]
         if self.max_command is not None:
-            u = np.clip(u, -self.max_command, self.max_command)
-        return u
+            return self._limited(k, np.atleast_1d(alpha))
+        return alpha[:, np.newaxis] * self.directions[k]
 
     def success_probability(self, k, x):
         """
@@ -156,10 +240,9 @@ class FeedbackPolicy:
     def _node_commands(self, k):
         """Commands at every grid node of step k, shape (size, m)."""
         alpha = self.sign * self.alpha[k] / self.scale
-        u = alpha[:, np.newaxis] * self.directions[k]
         if self.max_command is not None:
-            u = np.clip(u, -self.max_command, self.max_command)
-        return u
+            return self._limited(k, alpha)
+        return alpha[:, np.newaxis] * self.directions[k]
 
     def evaluate(self, start, spread=0.0):
         """

@@ -293,9 +293,10 @@ class Solver:
             continuous figures are computed and the policy is None.
         mode : {'zoh', 'discrete'}
             Metric whose policy is returned (both sampled optima are computed).
-        max_command : float, optional
-            Elementwise clipping of the policy's commands; what it then reaches
-            and costs is in the result.
+        max_command : float or sequence of float, optional
+            Limits ``|U_i| <= c_i`` of the policy's commands, one for every input
+            or one per input; what the limited policy reaches and costs is in the
+            result.
         limit_steps : bool
             Refuse, as :meth:`plan` does, a sampled policy of more than
             ``max_plan_steps`` steps (the policy is a plan of that many steps).
@@ -315,10 +316,8 @@ class Solver:
 
         """
         mode, target = _mode_and_target(mode, p1, q1)
-        if max_command is not None:
-            max_command = as_scalar('max_command', max_command, positive=True)
-            if max_command == 0.0:
-                raise ModelError('max_command', 'must be > 0')
+        from .feedback_policy import command_limits  # on use, as closed_loop below
+        max_command = command_limits(max_command, self.model.input_dim)
         terminal = self._terminal(w, horizon)
         base, _ = self._baseline(terminal, p0, q0)
         if quantile_gap(base, target) != 0.0:

@@ -72,7 +72,7 @@ class PlanCommands(StepCommands):
 
 class FeedbackCommands(StepCommands):
     """
-    The closed-loop stream: ``policy.command(k, x_k)`` (clipped) for the state of step k.
+    The closed-loop stream: ``policy.command(k, x_k)`` (limited) for the state of step k.
 
     Parameters
     ----------
@@ -83,7 +83,7 @@ class FeedbackCommands(StepCommands):
     latest : callable
         Returns the newest estimate (:class:`~.state_estimate.LatestEstimate`) or None.
     limits : ndarray, shape (m,), or None
-        ``max_command``.
+        ``max_command``, handed to the policy (:meth:`FeedbackPolicy.with_max_command`).
 
     Attributes
     ----------
@@ -98,6 +98,11 @@ class FeedbackCommands(StepCommands):
 
     def __init__(self, policy, predictor, latest, limits):
         super().__init__(policy.steps, policy.sample_time, policy.directions.shape[1])
+        # The limits go to the policy: its multiplier saturates so that the command stays
+        # in the box along its direction, the policy whose effect the engine evaluates.
+        self.free = policy.with_max_command(None)
+        if limits is not None:
+            policy = policy.with_max_command(limits)
         self.policy, self.predictor, self.latest, self.limits = policy, predictor, latest, limits
         self.clipped = self.predicted = self.stale = 0
 
@@ -123,10 +128,8 @@ class FeedbackCommands(StepCommands):
             raise ModelError('state', f'the {kind} state of step {k} is not finite: no command')
         policy = self.policy
         command = policy.command(k, state)
-        if self.limits is not None:
-            limited = np.clip(command, -self.limits, self.limits)
-            self.clipped += bool((limited != command).any())
-            command = limited
+        if policy.max_command is not None:
+            self.clipped += bool((command != self.free.command(k, state)).any())
         self.predictor.hold(command)
         self.predicted += kind != 'measured'
         self.stale += kind == 'stale'

@@ -249,3 +249,51 @@ def test_the_second_metric_equals_its_own_search(plant, target):
                                                          rel=1e-9)
     assert both.e_min_feedback_discrete_grid_error <= 2 * max(
         alone.e_min_feedback_discrete_grid_error, 1e-12 * alone.e_min_feedback_discrete)
+
+
+def test_a_box_on_the_command_is_an_interval_on_the_multiplier():
+    model = planar()
+    free = answer(model, p1=0.85, sample_time=0.1)[0].policy
+    largest = np.max([np.abs(free.command(k, model.x0)) for k in range(free.steps)], axis=0)
+    limits = (0.4 * largest[0], 0.7 * largest[1])
+    policy = free.with_max_command(limits)
+    rng = np.random.default_rng(7)
+    states = model.x0 + rng.standard_normal((200, 4)) * 0.3
+    box = np.array(limits)
+    for k in (0, 5, policy.steps - 1):
+        batch = policy.commands(k, states)
+        unlimited = free.commands(k, states)
+        assert (np.abs(batch) <= box).all()
+        for x, row in zip(states[:20], batch[:20]):
+            np.testing.assert_allclose(policy.command(k, x), row, rtol=1e-12, atol=1e-15)
+            assert (np.abs(policy.command(k, x)) <= box).all()
+        # Along the direction: the multiplier saturates at a_k = min_i c_i / |d_i|.
+        direction = policy.directions[k]
+        bound = np.min(box / np.abs(direction))
+        alpha = policy.multiplier(k, policy.statistic_at(k, states))
+        np.testing.assert_allclose(batch, np.clip(alpha, -bound, bound)[:, np.newaxis]
+                                   * direction, rtol=1e-14, atol=1e-15 * box.max())
+        saturated = np.abs(alpha) > bound
+        assert saturated.any() and not saturated.all()
+        binding = int(np.argmin(box / np.abs(direction)))
+        assert (np.abs(batch[saturated, binding]) == box[binding]).all()
+        np.testing.assert_array_equal(batch[~saturated], unlimited[~saturated])
+    # The limited policy's evaluation is that of its table saturated at +-a_k (normalized).
+    bounds = np.min(box / np.abs(policy.directions), axis=1) * policy.scale
+    table = np.clip(free.alpha, -bounds[:, np.newaxis], bounds[:, np.newaxis])
+    expected = dataclasses.replace(free, alpha=table).evaluate(0.0)
+    np.testing.assert_allclose(policy.evaluate(0.0), expected, rtol=1e-12)
+    # A number is the same limit for every input.
+    same = free.with_max_command(limits[0])
+    np.testing.assert_array_equal(same.command(3, model.x0),
+                                  free.with_max_command((limits[0],) * 2).command(3, model.x0))
+
+
+@pytest.mark.parametrize('limits, words', [
+    ([1.0, 2.0, 3.0], 'expected one number or 2'), ([1.0, -1.0], 'must be finite and > 0'),
+    (0.0, 'must be finite and > 0'), ('1', 'expected numbers'), ([[1.0, 2.0]], 'expected one'),
+    ([1.0, math.inf], 'must be finite')])
+def test_bad_command_limits_name_the_field(limits, words):
+    with pytest.raises(ModelError) as error:
+        answer(planar(), p1=0.85, sample_time=0.1, max_command=limits)
+    assert error.value.field == 'max_command' and words in str(error.value)

@@ -83,3 +83,25 @@ def test_clipped_policy_matches_its_evaluation():
     assert abs(event - result.p1_clipped) <= 4 * event_se
     assert abs(energy - result.energy_clipped) <= 4 * energy_se
     assert result.p1 - event > 4 * event_se
+
+
+def _box(policy, x0, shares):
+    """Per-input limits: the given shares of each input's largest command from x0."""
+    largest = np.max([np.abs(policy.command(k, x0)) for k in range(policy.steps)], axis=0)
+    return tuple(float(share * value) for share, value in zip(shares, largest))
+
+
+def test_per_input_limits_match_their_evaluation():
+    # Two inputs, a box tight on the first and loose on the second: the multiplier
+    # saturates at the first input's limit, along the command direction.
+    model = planar()
+    free, solver = answer(model, p1=0.85, sample_time=0.1)
+    limits = _box(free.policy, model.x0, (0.4, 2.0))
+    clipped = answer(model, p1=0.85, sample_time=0.1, max_command=limits)[0]
+    event, event_se, energy, energy_se = simulate(model, solver.cache.sampled(1.5, 0.1),
+                                                  clipped.policy, seed=11)
+    result = clipped.result
+    assert result.max_command == limits
+    assert abs(event - result.p1_clipped) <= 4 * event_se
+    assert abs(energy - result.energy_clipped) <= 4 * energy_se
+    assert result.p1 - event > 4 * event_se
