@@ -193,9 +193,10 @@ def _window_argmin(padded, radius, size, step, gain):
 
     ``padded`` holds W extended by ``radius`` end values on each side.  The jumps
     within :data:`LOCAL_RADIUS` are searched first; a node whose local minimum lies
-    below ``min_{|j| <= radius} W_{i + j} + ((LOCAL_RADIUS + 1) h)^2 / (2 b)``, a bound
-    of every farther candidate, has its global minimizer there; the others search
-    the whole window.  The result is that of the whole-window search.
+    below a bound of every farther candidate (on rings ``r < |j| <= 2 r + 1``: the
+    least W within the outer radius plus ``((r + 1) h)^2 / (2 b)``) has its global
+    minimizer there; the others search the whole window.  The result is that of
+    the whole-window search.
     """
     local = min(radius, LOCAL_RADIUS)
     offsets = np.arange(-local, local + 1)
@@ -208,8 +209,16 @@ def _window_argmin(padded, radius, size, step, gain):
     if local == radius:
         return jump
     lowest = np.take_along_axis(candidates, best[..., np.newaxis], axis=2)[..., 0]
-    reach = scipy.ndimage.minimum_filter1d(padded, 2 * radius + 1, axis=1, mode='nearest')
-    bound = reach[:, radius:radius + size] + ((local + 1) * step) ** 2 / (2.0 * gain)
+    # Rings local < |j| <= outer of doubling width: every candidate of a ring is at least
+    # the least W within its outer radius plus the quadratic at its inner radius.
+    bound = np.full(lowest.shape, np.inf)
+    inner = local
+    while inner < radius:
+        outer = min(2 * inner + 1, radius)
+        least = scipy.ndimage.minimum_filter1d(padded, 2 * outer + 1, axis=1, mode='nearest')
+        np.minimum(bound, least[:, radius:radius + size]
+                   + ((inner + 1) * step) ** 2 / (2.0 * gain), out=bound)
+        inner = outer
     row, node = np.nonzero(lowest >= bound)
     if row.size:
         offsets = np.arange(-radius, radius + 1)

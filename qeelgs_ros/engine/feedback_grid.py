@@ -23,6 +23,7 @@ roundoff, and the time steps are the only discretization.
 """
 
 from dataclasses import dataclass
+import functools
 import math
 
 import numpy as np
@@ -296,17 +297,29 @@ def spectral_smooth(values, grid, variance):
     values = np.atleast_2d(values)
     if variance <= 0.0:
         return values.copy()
-    points = grid.points
+    ramp, smoothed_ramp, multiplier, length = _spectral_parts(grid.start, grid.step, grid.size,
+                                                              float(variance))
     left, right = values[:, :1], values[:, -1:]
-    centre = 0.5 * (points[0] + points[-1])
-    width = (points[-1] - points[0]) / (2.0 * KERNEL_WIDTH)
-    rest = values - (left + (right - left) * ndtr((points - centre) / width))
-    pad = int(math.ceil(KERNEL_WIDTH * math.sqrt(variance) / grid.step)) + 1
-    length = scipy.fft.next_fast_len(grid.size + 2 * pad, real=True)
+    rest = values - (left + (right - left) * ramp)
     padded = np.zeros((values.shape[0], length))
     padded[:, :grid.size] = rest
-    omega = 2.0 * math.pi * np.fft.rfftfreq(length, d=grid.step)
-    smoothed = np.fft.irfft(np.fft.rfft(padded, axis=1) * np.exp(-0.5 * variance * omega * omega),
+    smoothed = np.fft.irfft(np.fft.rfft(padded, axis=1) * multiplier,
                             n=length, axis=1)[:, :grid.size]
-    return smoothed + left + (right - left) * ndtr(
-        (points - centre) / math.sqrt(width * width + variance))
+    return smoothed + left + (right - left) * smoothed_ramp
+
+
+@functools.lru_cache(maxsize=1024)
+def _spectral_parts(start, step, size, variance):
+    """The ramp before and after smoothing, the Fourier multiplier and the padded length."""
+    points = Grid(start=start, step=step, size=size).points
+    centre = 0.5 * (points[0] + points[-1])
+    width = (points[-1] - points[0]) / (2.0 * KERNEL_WIDTH)
+    pad = int(math.ceil(KERNEL_WIDTH * math.sqrt(variance) / step)) + 1
+    length = scipy.fft.next_fast_len(size + 2 * pad, real=True)
+    omega = 2.0 * math.pi * np.fft.rfftfreq(length, d=step)
+    parts = (ndtr((points - centre) / width),
+             ndtr((points - centre) / math.sqrt(width * width + variance)),
+             np.exp(-0.5 * variance * omega * omega))
+    for part in parts:
+        part.flags.writeable = False
+    return parts + (length,)

@@ -47,29 +47,32 @@ CURVE_LEVELS = (32, 64)
 CURVE_STEP = feedback_hjb.HJB_STEP
 _SETUPS = Memo()
 _CURVES = Memo()
+#: The last set-up with the objects it came from: a solver hands the same cached objects
+#: for the same plant, so a repeated call finds it without hashing the plant's arrays.
+_LAST_SETUP = []
 _SQRT2 = math.sqrt(2.0)
+_ABOVE_MINUS_ONE = -1.0 + np.finfo(float).eps
 
 
 def _g(x):
     """
     Vectorized ``(1 + x) log(1 + x) - x`` (>= 0) without cancellation.
 
-    Where ``|x| < 0.1`` it is ``x^2 / (2 + x) + 2 (1 + x) u^3 S(u^2)`` with
+    Where ``|x| < 0.03`` it is ``x^2 / (2 + x) + 2 (1 + x) u^3 S(u^2)`` with
     ``u = x / (2 + x)`` and ``S(v) = sum_j v^j / (2 j + 3)`` (``log1p x = 2 atanh u``),
-    whose terms fall by ``u^2 < 0.0028`` each: nine terms reach roundoff.
+    whose terms fall by ``u^2 < 2.3e-4`` each: five terms reach roundoff; beyond,
+    the direct form loses at most ``4 eps / |x| < 3e-14`` relative.
     """
-    x = np.asarray(x, dtype=float)
-    with np.errstate(divide='ignore', invalid='ignore'):
-        out = (1.0 + x) * np.log1p(np.maximum(x, -1.0)) - x
-    out[x <= -1.0] = 1.0
-    small = np.flatnonzero(np.abs(x) < 0.1)
+    # At x = -1 (a probability of 0 or 1) g is 1; just above it g is 1 to 1e-14, so
+    # the clamp spares the log of zero.
+    x = np.maximum(np.asarray(x, dtype=float), _ABOVE_MINUS_ONE)
+    out = (1.0 + x) * np.log1p(x) - x
+    small = np.flatnonzero(np.abs(x) < 0.03)
     if small.size:
         t = x[small]
         u = t / (2.0 + t)
         v = u * u
-        series = 1.0 / 19.0
-        for j in range(7, -1, -1):
-            series = series * v + 1.0 / (2 * j + 3)
+        series = ((((v / 11.0 + 1.0 / 9.0) * v + 1.0 / 7.0) * v + 0.2) * v + 1.0 / 3.0)
         out[small] = t * t / (2.0 + t) + 2.0 * (1.0 + t) * u * v * series
     return out
 
@@ -113,10 +116,14 @@ def clear_memo():
     """Forget the memoized set-ups and curves (the next call rebuilds them)."""
     _SETUPS.clear()
     _CURVES.clear()
+    _LAST_SETUP.clear()
 
 
 def _array(field, values):
-    array = np.atleast_1d(numbers(field, values)).astype(float).ravel()
+    if isinstance(values, np.ndarray) and values.dtype == np.float64:
+        array = values.ravel()  # float64 arrays hold only numbers: no element checks
+    else:
+        array = np.atleast_1d(numbers(field, values)).astype(float).ravel()
     if array.size == 0 or not np.isfinite(array).all():
         raise ModelError(field, 'expected a nonempty list of finite numbers')
     return array
@@ -316,6 +323,17 @@ class _Setup:
 
 
 def _setup(model, effort, horizon_gramians, base, w):
+    last = _LAST_SETUP[0] if _LAST_SETUP else None
+    if (last is not None and last[0] is model and last[1] is effort
+            and last[2] is horizon_gramians and last[3] == tuple(base)
+            and np.array_equal(last[4], w)):
+        return last[5]
+    setup = _keyed_setup(model, effort, horizon_gramians, base, w)
+    _LAST_SETUP[:] = [(model, effort, horizon_gramians, tuple(base), np.array(w), setup)]
+    return setup
+
+
+def _keyed_setup(model, effort, horizon_gramians, base, w):
     P0 = None if model.P0 is None else np.asarray(model.P0, dtype=float)
     key = array_key('tradeoff', model.A, model.Sigma, effort.gram_weight, w, model.x0, P0,
                     horizon_gramians.W, horizon_gramians.V, horizon_gramians.transition,
