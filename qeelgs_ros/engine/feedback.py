@@ -34,6 +34,7 @@ from . import feedback_dp, feedback_hjb
 from .equality import min_energy, quantile_gap
 from .errors import NumericalLimitError
 from .feedback_grid import Grid, SAMPLED_RESOLUTION
+from .feedback_memo import array_key, Memo
 from .feedback_policy import command_limits, FeedbackPolicy
 from .feedback_reduction import (binary_kl, Frame, is_reachable, kappa_range, MODES,
                                  sampled_chain, terminal_frame)
@@ -64,6 +65,8 @@ NEAR_CHAIN_LAMBDA = (0.5, 2.0)
 #: policy stops: its energy is the policy's Lagrangian, stationary in lambda, whose error
 #: is of the order of the square of the residual.
 LAGRANGIAN_RTOL = 1e-7
+#: Where the last queries of a chain ended, relative to their starts (log lambda).
+_WARM_STARTS = Memo(64)
 
 
 @dataclass(frozen=True)
@@ -261,9 +264,15 @@ def _sampled_optimum(sampled, effort, w, frame, mode, lam_guess, grid_step, keep
     # lambda) is the coarse energy at the fine root.
     small = fine.size * chain.steps <= SMALL_TABLE
     search_grids = _nested(fine) if small else (coarse, rough_grid)
+    # A large table starts where the last query of its chain and grid ended, relative
+    # to that query's guess and coarse root (both move slowly with the target).
+    key = array_key('warm', chain.gain, chain.variance, float(fine.step), int(fine.size),
+                    mode)
+    warm = None if small else _WARM_STARTS.peek(key)
+    guess = lam_guess * math.exp(warm[0]) if warm else lam_guess
     try:
         coarse_root = feedback_dp.search(chain, search_grids[0], frame.start, frame.spread,
-                                         target.q, target.p, lam_guess, rough=search_grids[1],
+                                         target.q, target.p, guess, rough=search_grids[1],
                                          local=not small)
     except ArithmeticError:
         coarse_root = None
@@ -272,9 +281,13 @@ def _sampled_optimum(sampled, effort, w, frame, mode, lam_guess, grid_step, keep
                                   lam_guess, keep_policy=keep_policy)
         slope = math.nan
     else:
+        start = coarse_root.log_lam + (warm[1] if warm else 0.0)
         exact = feedback_dp.solve(chain, fine, frame.start, frame.spread, target.q, target.p,
-                                  math.exp(coarse_root.log_lam), keep_policy=keep_policy,
+                                  math.exp(start), keep_policy=keep_policy,
                                   slope=coarse_root.slope)
+        if not small:
+            _WARM_STARTS.put(key, (coarse_root.log_lam - math.log(lam_guess),
+                                   math.log(exact.lam) - coarse_root.log_lam))
         # The fine grid's secant slope, when there is one, is the better start for
         # the other metric's Newton steps.
         slope = exact.slope if exact.slope < 0.0 else coarse_root.slope
@@ -322,13 +335,20 @@ def _sampled_from(known, chain, fine, coarse, frame):
         raise ArithmeticError('the chains are not close')
     target = frame.target
     # lambda scales as 1 / gain when all gains scale alike: the start of the Newton steps.
-    guess = known.lam * float(known.chain.gain.sum()) / max(float(chain.gain.sum()),
-                                                            np.finfo(float).tiny)
+    key = array_key('warm', known.chain.gain, chain.gain, chain.variance, float(fine.step),
+                    int(fine.size))
+    warm = _WARM_STARTS.peek(key)
+    if warm is not None:
+        guess = known.lam * math.exp(warm)
+    else:
+        guess = known.lam * float(known.chain.gain.sum()) / max(float(chain.gain.sum()),
+                                                                np.finfo(float).tiny)
     exact = feedback_dp.solve(chain, fine, frame.start, frame.spread, target.q, target.p,
                               guess, slope=known.slope, tolerance=LAGRANGIAN_RTOL)
     ratio = exact.lam / known.lam
     if not NEAR_CHAIN_LAMBDA[0] < ratio < NEAR_CHAIN_LAMBDA[1]:
         raise ArithmeticError('the multiplier moved too far for Newton steps')
+    _WARM_STARTS.put(key, math.log(exact.lam / known.lam))
     energy = exact.energy + exact.lam * (exact.miss - target.q)
     rough = _coarse_dual(chain, coarse, frame, exact.lam)
     return _Sampled(energy=energy, grid_error=abs(energy - rough), policy=None,
