@@ -10,9 +10,11 @@ Reproduce every figure with ``python bench/run_all.py --only feedback`` (add
   kernels built), a new target on a warm plant (what a node answers), and the
   memoized repeat; and ``closed_loop`` with one metric, as the node's policy needs.
 * How one metric's query grows with N and with the grid of the dynamic program
-  (with the grid error estimate of each row).
+  (the engine's default grid, and fixed spacings; with the grid error estimate
+  of each row).
 * One policy lookup (state estimate -> command) per step, beside the bare
-  ``c_k @ x`` it contains, timed interleaved in the same run.
+  ``c_k @ x`` it contains and the lookup with per-input limits, timed
+  interleaved in the same run.
 * The trade-off of 1,000 targets in one call (closed form on a constant-kappa
   plant, the HJB curve on the drone) against one cached E_min query: warm (the
   memoized curve) and the first call for the baseline (which builds it).
@@ -42,8 +44,9 @@ TARGET_QUERY = 0.1
 TARGET_LOOKUP = 50e-6
 TARGET_TRADEOFF_RATIO = 5.0
 TRADEOFF_POINTS = 1000
-#: (steps, grid spacing) of the growth table.
-GROWTH = ((25, 0.01), (50, 0.01), (100, 0.01), (200, 0.01), (100, 0.02), (100, 0.005))
+#: (steps, grid spacing; None: the engine's default) of the growth table.
+GROWTH = ((25, None), (50, None), (100, None), (200, None), (400, None), (100, 0.01),
+          (100, 0.005))
 
 
 def _plant(steps=STEPS, variant=0):
@@ -53,7 +56,7 @@ def _plant(steps=STEPS, variant=0):
                         w=np.ones(STATE_DIM), sample_time=HORIZON / steps)
 
 
-def _query(solver, steps, grid_step=0.01, p1=P1):
+def _query(solver, steps, grid_step=None, p1=P1):
     cache = solver.cache
     return closed_loop(solver.model, cache.effort, cache.horizon(HORIZON), resolve('p1', p1),
                        resolve('p0', P0), sampled=cache.sampled(HORIZON, HORIZON / steps),
@@ -120,7 +123,8 @@ def _growth_rows(reps, budget):
             {'query': lambda: _query(solver, steps, grid_step, p1=next(targets))}, reps,
             numbers={'query': 1}, budget=budget, min_reps=2)
         result = answer.result
-        rows.append({'steps': steps, 'grid_step': grid_step,
+        rows.append({'steps': steps, 'grid_step': answer.policy.grid.step,
+                     'default_grid': grid_step is None,
                      'grid_nodes': answer.policy.grid.size,
                      'time_s': timing['query'], 'e_min': result.e_min,
                      'e_min_feedback': result.e_min_feedback,
@@ -143,9 +147,17 @@ def _lookup(reps, budget):
         for k in range(policy.steps):
             policy.statistic[k] @ x
 
-    numbers = {'lookup': common.inner_number(lookup), 'dot': common.inner_number(dot)}
-    timing = common.interleaved({'lookup': lookup, 'dot': dot}, reps, numbers=numbers,
-                                budget=budget)
+    # Per-input limits at half of each input's largest command from x.
+    largest = np.max([np.abs(policy.command(k, x)) for k in range(policy.steps)], axis=0)
+    limited_policy = policy.with_max_command(tuple(0.5 * largest))
+
+    def limited():
+        for k in range(limited_policy.steps):
+            limited_policy.command(k, x)
+
+    calls = {'lookup': lookup, 'dot': dot, 'limited': limited}
+    numbers = {key: common.inner_number(call) for key, call in calls.items()}
+    timing = common.interleaved(calls, reps, numbers=numbers, budget=budget)
     per_step = {key: common.summarize([s / policy.steps for s in value['samples']])
                 for key, value in timing.items()}
     return {'per_step_s': per_step, 'ratio_lookup_dot': common.ratio(timing['lookup'],
@@ -212,6 +224,9 @@ def run(quick=False, figures=None):
         common.target('policy_lookup', 'policy lookup per step (state -> command)',
                       lookup['per_step_s']['lookup']['median'], TARGET_LOOKUP, 's',
                       basis='absolute time per step (median)'),
+        common.target('policy_lookup_limited', 'the same with per-input max_command',
+                      lookup['per_step_s']['limited']['median'], TARGET_LOOKUP, 's',
+                      basis='absolute time per step (median)'),
     ]
     for name, text in (('closed_form', 'constant kappa'), ('hjb', 'HJB, drone')):
         for key, when in (('curve', 'memoized curve'), ('first', 'first call')):
@@ -221,7 +236,7 @@ def run(quick=False, figures=None):
                 curves[name][f'ratio_{key}_single']['median'], TARGET_TRADEOFF_RATIO, '',
                 basis='ratio, interleaved in one run'))
     table = [{'steps': row['steps'], 'grid_step': row['grid_step'],
-              'grid_nodes': row['grid_nodes'],
+              'default_grid': row['default_grid'], 'grid_nodes': row['grid_nodes'],
               'time_median_s': row['time_s']['median'], 'time_min_s': row['time_s']['min'],
               'time_max_s': row['time_s']['max'], 'e_min_feedback_zoh': row['e_min_feedback_zoh'],
               'grid_error': row['grid_error']} for row in rows]
@@ -231,7 +246,8 @@ def run(quick=False, figures=None):
         f'{common.fmt_summary(times["cold"])}, memoized {common.fmt_summary(times["memo"])}; '
         f'one metric {common.fmt_summary(times["one_metric"])}. Lookup per step '
         f'{common.fmt_summary(lookup["per_step_s"]["lookup"])} '
-        f'({common.fmt_ratio(lookup["ratio_lookup_dot"])} x a bare c_k @ x). Trade-off of '
+        f'({common.fmt_ratio(lookup["ratio_lookup_dot"])} x a bare c_k @ x; with per-input '
+        f'limits {common.fmt_summary(lookup["per_step_s"]["limited"])}). Trade-off of '
         f'{TRADEOFF_POINTS} points / one E_min query: closed form '
         f'{common.fmt_ratio(curves["closed_form"]["ratio_curve_single"])} (first call '
         f'{common.fmt_ratio(curves["closed_form"]["ratio_first_single"])}), HJB '

@@ -46,7 +46,7 @@ __all__ = ['ClosedLoop', 'closed_loop', 'DP_MIN_STEP', 'DP_STEP', 'dp_step', 'Fe
 
 #: Largest and smallest grid spacing of the sampled dynamic program [normalized units]:
 #: between them, the spacing at which the grid of twice the spacing (the error
-#: estimate's) resolves the median step's noise (:func:`dp_step`).
+#: estimate's) resolves every step's noise (:func:`dp_step`).
 DP_STEP = 0.02
 DP_MIN_STEP = 0.01
 #: Tables of at most this many cells (steps x nodes) run on the grid of DP_MIN_STEP and
@@ -177,7 +177,7 @@ def dp_step(chain, frame):
     Return the grid spacing of the sampled program of a chain [normalized units].
 
     :data:`DP_MIN_STEP` while the table has at most :data:`SMALL_TABLE` cells;
-    beyond, the largest spacing up to :data:`DP_STEP` at which the median step's
+    beyond, the largest spacing up to :data:`DP_STEP` at which every step's
     standard deviation spans :data:`SAMPLED_RESOLUTION` spacings of the grid of
     twice the spacing, so that the error estimate's grid also smooths with the
     sampled Gaussian (no numerical diffusion).
@@ -187,7 +187,7 @@ def dp_step(chain, frame):
     variance = chain.variance[chain.variance > 0.0]
     if not variance.size:
         return DP_MIN_STEP
-    sd = math.sqrt(float(np.median(variance)))
+    sd = math.sqrt(float(variance.min()))
     return min(DP_STEP, max(DP_MIN_STEP, sd / (2.0 * SAMPLED_RESOLUTION)))
 
 
