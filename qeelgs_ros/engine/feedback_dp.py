@@ -201,14 +201,17 @@ def _window_argmin(padded, radius, size, step, gain):
     local = min(radius, LOCAL_RADIUS)
     offsets = np.arange(-local, local + 1)
     quadratic = (offsets * step) ** 2 / (2.0 * gain)
-    inner = padded[:, radius - local:radius + local + size]
-    window = np.lib.stride_tricks.sliding_window_view(inner, offsets.size, axis=1)
-    candidates = window + quadratic
-    best = np.argmin(candidates, axis=2)
-    jump = best - local
+    # The leftmost of the least: a later offset replaces the best only when strictly less.
+    first = radius - local
+    lowest = padded[:, first:first + size] + quadratic[0]
+    jump = np.full(lowest.shape, -local)
+    for offset, cost in zip(offsets[1:], quadratic[1:]):
+        candidate = padded[:, first + offset + local:first + offset + local + size] + cost
+        better = candidate < lowest
+        np.copyto(lowest, candidate, where=better)
+        np.copyto(jump, offset, where=better)
     if local == radius:
         return jump
-    lowest = np.take_along_axis(candidates, best[..., np.newaxis], axis=2)[..., 0]
     # Rings local < |j| <= outer of doubling width: every candidate of a ring is at least
     # the least W within its outer radius plus the quadratic at its inner radius.
     bound = np.full(lowest.shape, np.inf)
@@ -262,7 +265,8 @@ def _minimize(grid, expected, gain):
         jump = _window_argmin(padded, radius, size, step, gain)
     centre = (jump + (np.arange(size) + radius)) + (width * np.arange(rows))[:, np.newaxis]
     flat = padded.ravel()
-    below, middle, above = flat[centre - 1], flat[centre], flat[centre + 1]
+    below, middle, above = np.take(flat, centre - 1), np.take(flat, centre), np.take(
+        flat, centre + 1)
     curvature = below - 2.0 * middle + above
     slope = below - above
     distance = jump * step
@@ -316,8 +320,10 @@ def backward(chain, grid, lam, keep_policy=False):
         if gain > 0.0:
             value, alpha = _minimize(grid, expected[0], gain)
             moved = cubic_rows(grid, expected[1:], points + gain * alpha)
-            tables = np.stack([value, 0.5 * gain * alpha * alpha + moved[0],
-                               np.clip(moved[1], 0.0, 1.0), np.clip(moved[2], 0.0, 1.0)])
+            tables = np.empty((4, rows, grid.size))
+            tables[0] = value
+            np.add(0.5 * gain * alpha * alpha, moved[0], out=tables[1])
+            np.clip(moved[1:], 0.0, 1.0, out=tables[2:])
         else:
             alpha = np.zeros((rows, grid.size))
             tables = expected

@@ -238,9 +238,12 @@ def cubic_rows(grid, values, z):
 
 
 def _edge_pad(values, left, right):
-    rows = values.shape[0]
-    return np.concatenate([np.broadcast_to(values[:, :1], (rows, left)), values,
-                           np.broadcast_to(values[:, -1:], (rows, right))], axis=1)
+    rows, size = values.shape
+    padded = np.empty((rows, left + size + right))
+    padded[:, :left] = values[:, :1]
+    padded[:, left:left + size] = values
+    padded[:, left + size:] = values[:, -1:]
+    return padded
 
 
 def smooth(values, kernel):
