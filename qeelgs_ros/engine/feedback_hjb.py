@@ -108,7 +108,7 @@ def _first_slices(noise, step):
     return int(np.searchsorted(np.cumsum(noise), needed)) + 1
 
 
-def cole_hopf(prof, grid, lams, start, spread):
+def cole_hopf(prof, grid, lams, start, spread, value_only=False):
     """
     Solve the HJB for several multipliers at once; values at the start.
 
@@ -124,6 +124,9 @@ def cole_hopf(prof, grid, lams, start, spread):
         Normalized start ``z_0``.
     spread : float
         Normalized variance of ``z_0`` (the constraint is then on the average).
+    value_only : bool
+        Carry the value alone (the rows are smoothed independently, so it is the
+        same to the bit); miss and hit are then None.
 
     Returns
     -------
@@ -154,6 +157,8 @@ def cole_hopf(prof, grid, lams, start, spread):
         value = lams * below
         miss = np.broadcast_to(below, (rows, grid.size)).copy()
         hit = np.broadcast_to(above, (rows, grid.size)).copy()
+    if value_only:
+        return _value_only(noise, gain, grid, lams, value, start, spread)
     for k in range(1, noise.size):
         theta = gain[k] / noise[k]
         if theta > 0.0:
@@ -174,8 +179,23 @@ def cole_hopf(prof, grid, lams, start, spread):
     tables = np.concatenate([value, miss, hit])
     if spread > 0.0:
         tables = spectral_smooth(tables, grid, spread)
-    at = np.array([np.interp(start, points, row) for row in tables])
+    at = np.array([np.interp(start, grid.points, row) for row in tables])
     return at[:rows], at[rows:2 * rows], at[2 * rows:]
+
+
+def _value_only(noise, gain, grid, lams, value, start, spread):
+    """The slices of :func:`cole_hopf` after the first, for the value alone."""
+    for k in range(1, noise.size):
+        theta = gain[k] / noise[k]
+        if theta > 0.0:
+            smoothed = spectral_smooth(np.expm1(-theta * value), grid, noise[k])
+            value = -np.log(np.maximum(1.0 + smoothed, np.finfo(float).tiny)) / theta
+        else:
+            value = spectral_smooth(value, grid, noise[k])
+        value = np.clip(value, 0.0, lams)
+    if spread > 0.0:
+        value = spectral_smooth(value, grid, spread)
+    return np.array([np.interp(start, grid.points, row) for row in value]), None, None
 
 
 def hjb_grid(prof, start, spread):
@@ -284,7 +304,7 @@ def continuous_optimum(prof, start, spread, target_miss, target_hit, lam_guess):
     lam = coarse_root(profiles[0], grid, start, spread, target_miss, target_hit, lam_guess)
     energies = []
     for level in profiles:
-        value, _, _ = cole_hopf(level, grid, [lam], start, spread)
+        value, _, _ = cole_hopf(level, grid, [lam], start, spread, value_only=True)
         energies.append(float(value[0]) - lam * target_miss)
     first = energies[1] + (energies[1] - energies[0]) / 3.0
     second = energies[2] + (energies[2] - energies[1]) / 3.0
