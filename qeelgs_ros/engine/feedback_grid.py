@@ -313,7 +313,7 @@ def spectral_smooth(values, grid, variance):
 
 @functools.lru_cache(maxsize=1024)
 def _spectral_parts(start, step, size, variance):
-    """The ramp before and after smoothing, the Fourier multiplier and the padded length."""
+    """Return the ramp before and after smoothing, the Fourier multiplier, the padded length."""
     points = Grid(start=start, step=step, size=size).points
     centre = 0.5 * (points[0] + points[-1])
     width = (points[-1] - points[0]) / (2.0 * KERNEL_WIDTH)

@@ -184,7 +184,7 @@ def cole_hopf(prof, grid, lams, start, spread, value_only=False):
 
 
 def _value_only(noise, gain, grid, lams, value, start, spread):
-    """The slices of :func:`cole_hopf` after the first, for the value alone."""
+    """Run the slices of :func:`cole_hopf` after the first for the value alone."""
     for k in range(1, noise.size):
         theta = gain[k] / noise[k]
         if theta > 0.0:
