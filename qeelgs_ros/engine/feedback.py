@@ -24,6 +24,7 @@ baseline is solved in the mirrored frame ``z = -(y - a) / s0``.
 """
 
 
+import dataclasses
 from dataclasses import dataclass
 import math
 from typing import Optional, Union
@@ -33,7 +34,7 @@ import numpy as np
 from . import feedback_dp, feedback_hjb
 from .equality import min_energy, quantile_gap
 from .errors import NumericalLimitError
-from .feedback_grid import Grid, SAMPLED_RESOLUTION
+from .feedback_grid import Grid, REFERENCE_RESOLUTION, SAMPLED_RESOLUTION
 from .feedback_memo import array_key, Memo
 from .feedback_policy import command_limits, FeedbackPolicy
 from .feedback_reduction import (binary_kl, Frame, is_reachable, kappa_range, MODES,
@@ -49,10 +50,11 @@ __all__ = ['ClosedLoop', 'closed_loop', 'DP_MIN_STEP', 'DP_STEP', 'dp_step', 'Fe
 #: estimate's) resolves every step's noise (:func:`dp_step`).
 DP_STEP = 0.02
 DP_MIN_STEP = 0.01
-#: Tables of at most this many cells (steps x nodes) run on the grid of DP_MIN_STEP and
-#: bracket the multiplier by the wide families (:func:`.feedback_root.family_root`) on
-#: grids nested in it; larger ones start from a local family around the continuous
-#: multiplier on the grid of twice the spacing.
+#: Tables of at most this many cells (steps x nodes) run on the grid of DP_MIN_STEP.  That
+#: grid is the reference path: the sampled kernel from REFERENCE_RESOLUTION standard
+#: deviations per spacing, the multiplier bracketed by the wide families
+#: (:func:`.feedback_root.family_root`) on grids nested in it.  Coarser grids start from
+#: a local family around the continuous multiplier on the grid of twice the spacing.
 SMALL_TABLE = 50_000
 #: Two sampled metrics whose chains of the statistic agree to this share one optimum.
 SAME_CHAIN_RTOL = 1e-13
@@ -227,8 +229,10 @@ def _grids(frame, grid_step):
 
 def _nested(fine):
     """Return the grids of spacing 2h and 4h nested in ``fine`` (same first node)."""
-    return (Grid(start=fine.start, step=2.0 * fine.step, size=(fine.size + 1) // 2),
-            Grid(start=fine.start, step=4.0 * fine.step, size=(fine.size + 3) // 4))
+    return (Grid(start=fine.start, step=2.0 * fine.step, size=(fine.size + 1) // 2,
+                 resolution=fine.resolution),
+            Grid(start=fine.start, step=4.0 * fine.step, size=(fine.size + 3) // 4,
+                 resolution=fine.resolution))
 
 
 def _sampled_optimum(sampled, effort, w, frame, mode, lam_guess, grid_step, keep_policy,
@@ -247,54 +251,54 @@ def _sampled_optimum(sampled, effort, w, frame, mode, lam_guess, grid_step, keep
         raise ModelError('sample_time', f'the policy table of {chain.steps} steps x '
                          f'{fine.size} grid nodes exceeds {feedback_dp.MAX_TABLE} entries; '
                          'use a longer sample time')
+    reference = fine.step == DP_MIN_STEP
+    if reference:
+        fine = dataclasses.replace(fine, resolution=REFERENCE_RESOLUTION)
+        coarse, rough_grid = _nested(fine)
     if known is not None and not keep_policy and _same_chain(known.chain, chain):
         return known
     if known is not None and not keep_policy:
         try:
-            return _sampled_from(known, chain, fine, coarse, frame)
+            return _sampled_from(known, chain, fine, coarse, frame, reference)
         except (ArithmeticError, ValueError):
             pass
     if lam_guess is None:
         lam_guess = _log_ratio(target, frame.base) / max(float(chain.gain.sum()),
                                                          np.finfo(float).tiny)
     # Coarse to fine: the root on a grid of spacing 2h starts Newton steps on the fine
-    # grid.  A small table brackets it by wide families on grids nested in the fine one
-    # and estimates the grid error by one more sweep on the coarse grid; a large one
-    # starts from a local family on the coarse grid, whose Lagrangian (stationary in
-    # lambda) is the coarse energy at the fine root.
-    small = fine.size * chain.steps <= SMALL_TABLE
-    search_grids = _nested(fine) if small else (coarse, rough_grid)
-    # A large table starts where the last query of its chain and grid ended, relative
-    # to that query's guess and coarse root (both move slowly with the target).
+    # grid.  The reference path brackets it by wide families on grids nested in the fine
+    # one, whose Bellman dual (stationary in lambda) gives the coarse value at the fine
+    # root; the others start from a local family on the coarse grid, whose policy
+    # Lagrangian (stationary too) gives the coarse energy there.
+    # They start where the last query of their chain and grid ended, relative to that
+    # query's guess and coarse root (both move slowly with the target).
     key = array_key('warm', chain.gain, chain.variance, float(fine.step), int(fine.size),
                     mode)
-    warm = None if small else _WARM_STARTS.peek(key)
+    warm = None if reference else _WARM_STARTS.peek(key)
     guess = lam_guess * math.exp(warm[0]) if warm else lam_guess
     try:
-        coarse_root = feedback_dp.search(chain, search_grids[0], frame.start, frame.spread,
-                                         target.q, target.p, guess, rough=search_grids[1],
-                                         local=not small)
+        coarse_root = feedback_dp.search(chain, coarse, frame.start, frame.spread, target.q,
+                                         target.p, guess, rough=rough_grid,
+                                         local=not reference, bellman=reference)
     except ArithmeticError:
         coarse_root = None
     if coarse_root is None:
         exact = feedback_dp.solve(chain, fine, frame.start, frame.spread, target.q, target.p,
                                   lam_guess, keep_policy=keep_policy)
         slope = math.nan
+        rough = _coarse_dual(chain, coarse, frame, exact.lam, reference)
     else:
         start = coarse_root.log_lam + (warm[1] if warm else 0.0)
         exact = feedback_dp.solve(chain, fine, frame.start, frame.spread, target.q, target.p,
                                   math.exp(start), keep_policy=keep_policy,
                                   slope=coarse_root.slope)
-        if not small:
+        rough = coarse_root.dual(math.log(exact.lam))
+        slope = coarse_root.slope
+        if not reference:
+            # The fine grid's secant slope is the better start for the other metric.
+            slope = exact.slope if exact.slope < 0.0 else slope
             _WARM_STARTS.put(key, (coarse_root.log_lam - math.log(lam_guess),
                                    math.log(exact.lam) - coarse_root.log_lam))
-        # The fine grid's secant slope, when there is one, is the better start for
-        # the other metric's Newton steps.
-        slope = exact.slope if exact.slope < 0.0 else coarse_root.slope
-    if coarse_root is None or small:
-        rough = _coarse_dual(chain, coarse, frame, exact.lam)
-    else:
-        rough = coarse_root.dual(math.log(exact.lam))
     policy = None
     if keep_policy:
         tables = exact.tables
@@ -309,17 +313,30 @@ def _sampled_optimum(sampled, effort, w, frame, mode, lam_guess, grid_step, keep
                     lam=exact.lam, slope=slope, chain=chain)
 
 
-def _coarse_dual(chain, coarse, frame, lam):
-    """Return the policy's Lagrangian ``E + lambda (q - q1)`` on the coarse grid at ``lam``."""
+def _coarse_dual(chain, coarse, frame, lam, bellman=False):
+    """
+    Return the dual value on the coarse grid at ``lam``.
+
+    The policy's Lagrangian ``E + lambda (q - q1)``, or with ``bellman`` the Bellman
+    value's ``V - lambda q1`` (the reference path's).
+    """
     tables = feedback_dp.backward(chain, coarse, lam)
+    if bellman:
+        return float(feedback_dp.at_start(coarse, tables.value, frame.start,
+                                          frame.spread)[0]) - lam * frame.target.q
     cost, miss = feedback_dp.at_start(coarse, np.stack([tables.cost, tables.miss]),
                                       frame.start, frame.spread)
     return float(cost) + lam * (float(miss) - frame.target.q)
 
 
-def _sampled_from(known, chain, fine, coarse, frame):
+def _sampled_from(known, chain, fine, coarse, frame, reference):
     """
     Return the optimum (no policy) of a chain close to ``known``'s by Newton steps from its root.
+
+    The reference path starts at ``known``'s multiplier and solves to
+    :data:`.feedback_dp.PROBABILITY_RTOL`; the others start at it times the ratio of
+    the two metrics' multipliers at the last query of the chain (else of their
+    summed gains), stop at :data:`LAGRANGIAN_RTOL` and report the policy's Lagrangian.
 
     Raises
     ------
@@ -334,23 +351,26 @@ def _sampled_from(known, chain, fine, coarse, frame):
             and difference <= NEAR_CHAIN_RTOL * largest):
         raise ArithmeticError('the chains are not close')
     target = frame.target
-    # lambda scales as 1 / gain when all gains scale alike: the start of the Newton steps.
     key = array_key('warm', known.chain.gain, chain.gain, chain.variance, float(fine.step),
                     int(fine.size))
-    warm = _WARM_STARTS.peek(key)
-    if warm is not None:
-        guess = known.lam * math.exp(warm)
+    if reference:
+        exact = feedback_dp.solve(chain, fine, frame.start, frame.spread, target.q, target.p,
+                                  known.lam, slope=known.slope)
     else:
-        guess = known.lam * float(known.chain.gain.sum()) / max(float(chain.gain.sum()),
-                                                                np.finfo(float).tiny)
-    exact = feedback_dp.solve(chain, fine, frame.start, frame.spread, target.q, target.p,
-                              guess, slope=known.slope, tolerance=LAGRANGIAN_RTOL)
+        warm = _WARM_STARTS.peek(key)
+        # lambda scales as 1 / gain when all gains scale alike.
+        guess = known.lam * (math.exp(warm) if warm is not None else float(
+            known.chain.gain.sum()) / max(float(chain.gain.sum()), np.finfo(float).tiny))
+        exact = feedback_dp.solve(chain, fine, frame.start, frame.spread, target.q, target.p,
+                                  guess, slope=known.slope, tolerance=LAGRANGIAN_RTOL)
     ratio = exact.lam / known.lam
     if not NEAR_CHAIN_LAMBDA[0] < ratio < NEAR_CHAIN_LAMBDA[1]:
         raise ArithmeticError('the multiplier moved too far for Newton steps')
-    _WARM_STARTS.put(key, math.log(exact.lam / known.lam))
-    energy = exact.energy + exact.lam * (exact.miss - target.q)
-    rough = _coarse_dual(chain, coarse, frame, exact.lam)
+    energy = exact.energy
+    if not reference:
+        _WARM_STARTS.put(key, math.log(ratio))
+        energy += exact.lam * (exact.miss - target.q)
+    rough = _coarse_dual(chain, coarse, frame, exact.lam, reference)
     return _Sampled(energy=energy, grid_error=abs(energy - rough), policy=None,
                     lam=exact.lam, slope=known.slope, chain=chain)
 

@@ -121,11 +121,12 @@ def smoothers(chain, grid):
     :data:`MEMO_STEPS` steps.
     """
     def build():
-        return tuple(Smoother(step_kernel(variance, grid.step), grid.size)
+        return tuple(Smoother(step_kernel(variance, grid.step, grid.resolution), grid.size)
                      for variance in chain.variance[:-1])
     if chain.steps > MEMO_STEPS:
         return build()
-    key = array_key('smoothers', chain.variance, float(grid.step), int(grid.size))
+    key = array_key('smoothers', chain.variance, float(grid.step), int(grid.size),
+                    float(grid.resolution))
     return _KERNELS.get(key, build)
 
 
@@ -414,17 +415,19 @@ class DpSolution:
     slope: float = math.nan
 
 
-def _sweep(chain, grid, log_lams, start, spread, residual, target_miss):
+def _sweep(chain, grid, log_lams, start, spread, residual, target_miss, bellman):
     lams = np.exp(log_lams)
     tables = backward(chain, grid, lams)
-    rows = np.concatenate([tables.cost, tables.miss, tables.hit])
-    cost, miss, hit = at_start(grid, rows, start, spread).reshape(3, lams.size)
+    rows = np.concatenate([tables.value if bellman else tables.cost, tables.miss, tables.hit])
+    first, miss, hit = at_start(grid, rows, start, spread).reshape(3, lams.size)
+    if bellman:
+        return residual(miss, hit), first - lams * target_miss
     # The policy's Lagrangian: its energy where the constraint holds, stationary in lambda.
-    return residual(miss, hit), cost + lams * (miss - target_miss)
+    return residual(miss, hit), first + lams * (miss - target_miss)
 
 
 def search(chain, grid, start, spread, target_miss, target_hit, lam_guess, rough=None,
-           local=True):
+           local=True, bellman=False):
     """
     Find the multiplier on one grid by family sweeps (no policy kept).
 
@@ -432,7 +435,8 @@ def search(chain, grid, start, spread, target_miss, target_hit, lam_guess, rough
     (:func:`.feedback_root.local_root`); when they do not bracket the root, and
     without ``local``, :func:`.feedback_root.family_root`, whose wide first sweep
     runs on the grid ``rough`` (coarser, same interval) when it is given.  The
-    duals are the policy's Lagrangian ``E + lambda (q - q1)``.
+    duals are the policy's Lagrangian ``E + lambda (q - q1)``, or with
+    ``bellman`` the Bellman value's ``V - lambda q1``.
 
     Returns
     -------
@@ -442,10 +446,11 @@ def search(chain, grid, start, spread, target_miss, target_hit, lam_guess, rough
     residual = residual_function(target_miss, target_hit)
 
     def wide(log_lams):
-        return _sweep(chain, rough or grid, log_lams, start, spread, residual, target_miss)
+        return _sweep(chain, rough or grid, log_lams, start, spread, residual, target_miss,
+                      bellman)
 
     def narrow(log_lams):
-        return _sweep(chain, grid, log_lams, start, spread, residual, target_miss)
+        return _sweep(chain, grid, log_lams, start, spread, residual, target_miss, bellman)
     centre = math.log(max(lam_guess, 1e-12))
     return (local and local_root(narrow, centre)) or family_root(wide, narrow, centre)
 

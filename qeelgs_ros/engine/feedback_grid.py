@@ -34,8 +34,11 @@ from scipy.special import ndtr
 KERNEL_WIDTH = 8.5
 #: Half-width of the grid beyond the threshold and the start [normalized units].
 GRID_MARGIN = 9.0
-#: Standard deviations per grid step from which a step uses the sampled Gaussian kernel.
+#: Standard deviations per grid step from which a step uses the sampled Gaussian kernel;
+#: the sampled program's reference path (its grid of spacing 0.01) keeps the stricter
+#: REFERENCE_RESOLUTION.
 SAMPLED_RESOLUTION = 1.0
+REFERENCE_RESOLUTION = 2.0
 #: Default grid spacing [normalized units]; the solvers refine from it.
 GRID_STEP = 0.02
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
@@ -51,12 +54,16 @@ class Grid:
     start : float
     step : float
     size : int
+    resolution : float
+        Standard deviations per spacing from which a Gaussian step uses the sampled
+        kernel (:func:`step_kernel`).
 
     """
 
     start: float
     step: float
     size: int
+    resolution: float = SAMPLED_RESOLUTION
 
     @classmethod
     def covering(cls, low, high, step=GRID_STEP, margin=GRID_MARGIN, anchor=0.0):
@@ -73,7 +80,7 @@ class Grid:
     def refined(self, factor=2):
         """Return the grid with ``step / factor`` on the same interval (nested)."""
         return Grid(start=self.start, step=self.step / factor,
-                    size=(self.size - 1) * factor + 1)
+                    size=(self.size - 1) * factor + 1, resolution=self.resolution)
 
     @property
     def points(self):
@@ -127,9 +134,9 @@ def gaussian_kernel(variance, step):
     return kernel / kernel.sum()
 
 
-def step_kernel(variance, step):
+def step_kernel(variance, step, resolution=SAMPLED_RESOLUTION):
     """Return the kernel of one Gaussian step: sampled when it is resolved, else the hat kernel."""
-    if variance >= (SAMPLED_RESOLUTION * step) ** 2:
+    if variance >= (resolution * step) ** 2:
         return gaussian_kernel(variance, step)
     return hat_kernel(variance, step)
 

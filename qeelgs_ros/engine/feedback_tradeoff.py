@@ -323,7 +323,8 @@ class _Setup:
 
 
 def _setup(model, effort, horizon_gramians, base, w):
-    last = _LAST_SETUP[0] if _LAST_SETUP else None
+    entries = _LAST_SETUP[:]  # one copy: another thread may replace or clear it
+    last = entries[0] if entries else None
     if (last is not None and last[0] is model and last[1] is effort
             and last[2] is horizon_gramians and last[3] == tuple(base)
             and np.array_equal(last[4], w)):
