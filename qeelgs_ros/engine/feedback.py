@@ -35,7 +35,6 @@ from . import feedback_dp, feedback_hjb
 from .equality import min_energy, quantile_gap
 from .errors import NumericalLimitError
 from .feedback_grid import Grid, REFERENCE_RESOLUTION, SAMPLED_RESOLUTION
-from .feedback_memo import array_key, Memo
 from .feedback_policy import command_limits, FeedbackPolicy
 from .feedback_reduction import (binary_kl, Frame, is_reachable, kappa_range, MODES,
                                  sampled_chain, terminal_frame)
@@ -67,8 +66,6 @@ NEAR_CHAIN_LAMBDA = (0.5, 2.0)
 #: policy stops: its energy is the policy's Lagrangian, stationary in lambda, whose error
 #: is of the order of the square of the residual.
 LAGRANGIAN_RTOL = 1e-7
-#: Where the last queries of a chain ended, relative to their starts (log lambda).
-_WARM_STARTS = Memo(64)
 
 
 @dataclass(frozen=True)
@@ -270,15 +267,9 @@ def _sampled_optimum(sampled, effort, w, frame, mode, lam_guess, grid_step, keep
     # one, whose Bellman dual (stationary in lambda) gives the coarse value at the fine
     # root; the others start from a local family on the coarse grid, whose policy
     # Lagrangian (stationary too) gives the coarse energy there.
-    # They start where the last query of their chain and grid ended, relative to that
-    # query's guess and coarse root (both move slowly with the target).
-    key = array_key('warm', chain.gain, chain.variance, float(fine.step), int(fine.size),
-                    mode)
-    warm = None if reference else _WARM_STARTS.peek(key)
-    guess = lam_guess * math.exp(warm[0]) if warm else lam_guess
     try:
         coarse_root = feedback_dp.search(chain, coarse, frame.start, frame.spread, target.q,
-                                         target.p, guess, rough=rough_grid,
+                                         target.p, lam_guess, rough=rough_grid,
                                          local=not reference, bellman=reference)
     except ArithmeticError:
         coarse_root = None
@@ -288,17 +279,13 @@ def _sampled_optimum(sampled, effort, w, frame, mode, lam_guess, grid_step, keep
         slope = math.nan
         rough = _coarse_dual(chain, coarse, frame, exact.lam, reference)
     else:
-        start = coarse_root.log_lam + (warm[1] if warm else 0.0)
         exact = feedback_dp.solve(chain, fine, frame.start, frame.spread, target.q, target.p,
-                                  math.exp(start), keep_policy=keep_policy,
+                                  math.exp(coarse_root.log_lam), keep_policy=keep_policy,
                                   slope=coarse_root.slope)
         rough = coarse_root.dual(math.log(exact.lam))
         slope = coarse_root.slope
-        if not reference:
-            # The fine grid's secant slope is the better start for the other metric.
-            slope = exact.slope if exact.slope < 0.0 else slope
-            _WARM_STARTS.put(key, (coarse_root.log_lam - math.log(lam_guess),
-                                   math.log(exact.lam) - coarse_root.log_lam))
+        if not reference and exact.slope < 0.0:
+            slope = exact.slope  # the fine grid's: the better start for the other metric
     policy = None
     if keep_policy:
         tables = exact.tables
@@ -334,9 +321,9 @@ def _sampled_from(known, chain, fine, coarse, frame, reference):
     Return the optimum (no policy) of a chain close to ``known``'s by Newton steps from its root.
 
     The reference path starts at ``known``'s multiplier and solves to
-    :data:`.feedback_dp.PROBABILITY_RTOL`; the others start at it times the ratio of
-    the two metrics' multipliers at the last query of the chain (else of their
-    summed gains), stop at :data:`LAGRANGIAN_RTOL` and report the policy's Lagrangian.
+    :data:`.feedback_dp.PROBABILITY_RTOL`; the fast path starts at it times the ratio
+    of the two metrics' summed gains, stops at :data:`LAGRANGIAN_RTOL` and reports the
+    policy's Lagrangian.
 
     Raises
     ------
@@ -351,16 +338,13 @@ def _sampled_from(known, chain, fine, coarse, frame, reference):
             and difference <= NEAR_CHAIN_RTOL * largest):
         raise ArithmeticError('the chains are not close')
     target = frame.target
-    key = array_key('warm', known.chain.gain, chain.gain, chain.variance, float(fine.step),
-                    int(fine.size))
     if reference:
         exact = feedback_dp.solve(chain, fine, frame.start, frame.spread, target.q, target.p,
                                   known.lam, slope=known.slope)
     else:
-        warm = _WARM_STARTS.peek(key)
         # lambda scales as 1 / gain when all gains scale alike.
-        guess = known.lam * (math.exp(warm) if warm is not None else float(
-            known.chain.gain.sum()) / max(float(chain.gain.sum()), np.finfo(float).tiny))
+        guess = known.lam * float(known.chain.gain.sum()) / max(float(chain.gain.sum()),
+                                                                np.finfo(float).tiny)
         exact = feedback_dp.solve(chain, fine, frame.start, frame.spread, target.q, target.p,
                                   guess, slope=known.slope, tolerance=LAGRANGIAN_RTOL)
     ratio = exact.lam / known.lam
@@ -368,7 +352,6 @@ def _sampled_from(known, chain, fine, coarse, frame, reference):
         raise ArithmeticError('the multiplier moved too far for Newton steps')
     energy = exact.energy
     if not reference:
-        _WARM_STARTS.put(key, math.log(ratio))
         energy += exact.lam * (exact.miss - target.q)
     rough = _coarse_dual(chain, coarse, frame, exact.lam, reference)
     return _Sampled(energy=energy, grid_error=abs(energy - rough), policy=None,
