@@ -106,7 +106,7 @@ def _startup(reps):
     timing = common.interleaved({'qeelgs_energy': _run(energy), 'imports': _run(imports)},
                                 reps, numbers={'qeelgs_energy': 1, 'imports': 1})
     return {'time_s': timing, 'ratio': common.ratio(timing['qeelgs_energy'], timing['imports']),
-            'command': ' '.join(['qeelgs'] + energy[len(_command()):]),
+            'command': ' '.join(['qeelgs'] + energy[len(_command()):]).replace(ROOT + os.sep, ''),
             # Without bytecode caching the package's own modules are compiled on every start.
             'no_bytecode_cache': bool(os.environ.get('PYTHONDONTWRITEBYTECODE'))}
 

@@ -23,6 +23,7 @@ roundoff, and the time steps are the only discretization.
 """
 
 from dataclasses import dataclass
+import functools
 import math
 
 import numpy as np
@@ -33,8 +34,11 @@ from scipy.special import ndtr
 KERNEL_WIDTH = 8.5
 #: Half-width of the grid beyond the threshold and the start [normalized units].
 GRID_MARGIN = 9.0
-#: Standard deviations per grid step from which a step uses the sampled Gaussian kernel.
-SAMPLED_RESOLUTION = 2.0
+#: Standard deviations per grid step from which a step uses the sampled Gaussian kernel;
+#: the sampled program's reference path (its grid of spacing 0.01) keeps the stricter
+#: REFERENCE_RESOLUTION.
+SAMPLED_RESOLUTION = 1.0
+REFERENCE_RESOLUTION = 2.0
 #: Default grid spacing [normalized units]; the solvers refine from it.
 GRID_STEP = 0.02
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
@@ -50,12 +54,16 @@ class Grid:
     start : float
     step : float
     size : int
+    resolution : float
+        Standard deviations per spacing from which a Gaussian step uses the sampled
+        kernel (:func:`step_kernel`).
 
     """
 
     start: float
     step: float
     size: int
+    resolution: float = SAMPLED_RESOLUTION
 
     @classmethod
     def covering(cls, low, high, step=GRID_STEP, margin=GRID_MARGIN, anchor=0.0):
@@ -72,7 +80,7 @@ class Grid:
     def refined(self, factor=2):
         """Return the grid with ``step / factor`` on the same interval (nested)."""
         return Grid(start=self.start, step=self.step / factor,
-                    size=(self.size - 1) * factor + 1)
+                    size=(self.size - 1) * factor + 1, resolution=self.resolution)
 
     @property
     def points(self):
@@ -126,9 +134,9 @@ def gaussian_kernel(variance, step):
     return kernel / kernel.sum()
 
 
-def step_kernel(variance, step):
+def step_kernel(variance, step, resolution=SAMPLED_RESOLUTION):
     """Return the kernel of one Gaussian step: sampled when it is resolved, else the hat kernel."""
-    if variance >= (SAMPLED_RESOLUTION * step) ** 2:
+    if variance >= (resolution * step) ** 2:
         return gaussian_kernel(variance, step)
     return hat_kernel(variance, step)
 
@@ -218,26 +226,31 @@ def cubic_rows(grid, values, z):
 
     """
     fields, rows, size = values.shape
-    padded = np.concatenate([np.repeat(values[..., :1], 2, axis=-1), values,
-                             np.repeat(values[..., -1:], 3, axis=-1)], axis=-1)
     width = size + 5
+    padded = np.empty((fields, rows, width))
+    padded[..., 2:size + 2] = values
+    padded[..., :2] = values[..., :1]
+    padded[..., size + 2:] = values[..., -1:]
     position = np.clip((z - grid.start) / grid.step, -1.0, grid.size)
-    index = np.floor(position).astype(int)
+    index = np.floor(position)
     t = position - index
     tp, tm, tmm = t + 1.0, t - 1.0, t - 2.0
     weights = np.stack([-t * tm * tmm / 6.0, tp * tm * tmm / 2.0,
-                        -tp * t * tmm / 2.0, tp * t * tm / 6.0], axis=1)
-    columns = (index[:, np.newaxis, :] + np.arange(1, 5)[:, np.newaxis]
-               + width * np.arange(rows)[:, np.newaxis, np.newaxis])
-    gathered = padded.reshape(fields, rows * width)[:, columns]
-    return (gathered[:, :, 0] * weights[:, 0] + gathered[:, :, 1] * weights[:, 1]
-            + gathered[:, :, 2] * weights[:, 2] + gathered[:, :, 3] * weights[:, 3])
+                        -tp * t * tmm / 2.0, tp * t * tm / 6.0])
+    columns = (index.astype(np.intp) + (width * np.arange(rows) + 1)[:, np.newaxis]
+               + np.arange(4)[:, np.newaxis, np.newaxis])
+    gathered = np.take(padded.reshape(fields, rows * width), columns, axis=1)
+    return (gathered[:, 0] * weights[0] + gathered[:, 1] * weights[1]
+            + gathered[:, 2] * weights[2] + gathered[:, 3] * weights[3])
 
 
 def _edge_pad(values, left, right):
-    rows = values.shape[0]
-    return np.concatenate([np.broadcast_to(values[:, :1], (rows, left)), values,
-                           np.broadcast_to(values[:, -1:], (rows, right))], axis=1)
+    rows, size = values.shape
+    padded = np.empty((rows, left + size + right))
+    padded[:, :left] = values[:, :1]
+    padded[:, left:left + size] = values
+    padded[:, left + size:] = values[:, -1:]
+    return padded
 
 
 def smooth(values, kernel):
@@ -294,17 +307,29 @@ def spectral_smooth(values, grid, variance):
     values = np.atleast_2d(values)
     if variance <= 0.0:
         return values.copy()
-    points = grid.points
+    ramp, smoothed_ramp, multiplier, length = _spectral_parts(grid.start, grid.step, grid.size,
+                                                              float(variance))
     left, right = values[:, :1], values[:, -1:]
-    centre = 0.5 * (points[0] + points[-1])
-    width = (points[-1] - points[0]) / (2.0 * KERNEL_WIDTH)
-    rest = values - (left + (right - left) * ndtr((points - centre) / width))
-    pad = int(math.ceil(KERNEL_WIDTH * math.sqrt(variance) / grid.step)) + 1
-    length = scipy.fft.next_fast_len(grid.size + 2 * pad, real=True)
+    rest = values - (left + (right - left) * ramp)
     padded = np.zeros((values.shape[0], length))
     padded[:, :grid.size] = rest
-    omega = 2.0 * math.pi * np.fft.rfftfreq(length, d=grid.step)
-    smoothed = np.fft.irfft(np.fft.rfft(padded, axis=1) * np.exp(-0.5 * variance * omega * omega),
+    smoothed = np.fft.irfft(np.fft.rfft(padded, axis=1) * multiplier,
                             n=length, axis=1)[:, :grid.size]
-    return smoothed + left + (right - left) * ndtr(
-        (points - centre) / math.sqrt(width * width + variance))
+    return smoothed + left + (right - left) * smoothed_ramp
+
+
+@functools.lru_cache(maxsize=1024)
+def _spectral_parts(start, step, size, variance):
+    """Return the ramp before and after smoothing, the Fourier multiplier, the padded length."""
+    points = Grid(start=start, step=step, size=size).points
+    centre = 0.5 * (points[0] + points[-1])
+    width = (points[-1] - points[0]) / (2.0 * KERNEL_WIDTH)
+    pad = int(math.ceil(KERNEL_WIDTH * math.sqrt(variance) / step)) + 1
+    length = scipy.fft.next_fast_len(size + 2 * pad, real=True)
+    omega = 2.0 * math.pi * np.fft.rfftfreq(length, d=step)
+    parts = (ndtr((points - centre) / width),
+             ndtr((points - centre) / math.sqrt(width * width + variance)),
+             np.exp(-0.5 * variance * omega * omega))
+    for part in parts:
+        part.flags.writeable = False
+    return parts + (length,)
