@@ -7,7 +7,7 @@ Usage (from the repository root, after ``source scripts/env.sh``)::
     python bench/bench_node.py            # full run, about a minute
     python bench/bench_node.py --quick    # reduced repetitions, about 20 s
 
-Three measurements, in one run:
+Four measurements, in one run:
 
 * **Latency.**  ``~/compute_min_energy`` of the real node (drone model, its
   Gramians cached) against a bare rclpy service of the same type whose
@@ -32,14 +32,17 @@ Three measurements, in one run:
   of the receive timestamps.
 * **Lateness.**  The command stream at 100 Hz and 1 kHz, idle and with 8
   query clients, against a bare rclpy timer in the same run (see the
-  lateness section below; also alone: ``--lateness``).
+  lateness section below; also alone: ``--lateness``, other loads with
+  ``--clients 0,8,16``).
 
 Every process uses ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a
-``ROS_DOMAIN_ID`` of this run (from the process id, not the inherited one).
+``ROS_DOMAIN_ID`` of this run (``QEELGS_BENCH_DOMAIN_ID`` when set, else one
+from the process id, never the inherited one).
 BLAS settings such as ``OPENBLAS_CORETYPE`` are reported, never changed.
 """
 
 import json
+import math
 import os
 import shutil
 import signal
@@ -64,9 +67,14 @@ SERVICE = 'compute_min_energy'
 TARGET_P50_RATIO = 1.15
 TIMEOUT = 30.0
 JITTER_DT = 0.01
+#: The ROS domain of a run when set (else one from the process id, never the inherited one).
+DOMAIN_VARIABLE = 'QEELGS_BENCH_DOMAIN_ID'
 
 
 def _domain_id():
+    given = os.environ.get(DOMAIN_VARIABLE)
+    if given:
+        return given
     inherited = os.environ.get('ROS_DOMAIN_ID')
     domain = 1 + (os.getpid() * 7919) % 101
     if inherited and str(domain) == inherited:
@@ -108,6 +116,69 @@ def _percentiles(samples):
     values = np.asarray(samples, dtype=float)
     return {'p50': float(np.percentile(values, 50)), 'p99': float(np.percentile(values, 99)),
             'max': float(values.max()), 'mean': float(values.mean()), 'n': int(values.size)}
+
+
+class _Session:
+    """
+    A run's node on a ROS domain of its own, its helper processes and a client (``with``).
+
+    On entry this process's environment gets the run's ``ROS_DOMAIN_ID`` and
+    loopback discovery (restored on exit), the node starts with ``node_args``,
+    and :attr:`client` (a :class:`_Client` in a context of its own) is ready;
+    on exit the client and every process started here stop, and
+    :attr:`exit_codes` holds their exit codes by name.
+    """
+
+    def __init__(self, name, node_args=()):
+        self.name, self.node_args = name, list(node_args)
+        self.domain = _domain_id()
+        self.env = _env(self.domain)
+        self.client, self.exit_codes = None, {}
+        self._processes, self._logs, self._context = {}, [], None
+
+    def start(self, name, command):
+        """Start the helper process ``name`` (its output in a log of the run)."""
+        log = open(os.path.join(self._log_dir.name, f'{name}.log'), 'wb')
+        self._logs.append(log)
+        self._processes[name] = _start(command, self.env, log)
+
+    def __enter__(self):
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.signals import SignalHandlerOptions
+        names = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')
+        self._saved = {key: os.environ.get(key) for key in names}
+        os.environ.update({'ROS_DOMAIN_ID': self.domain,
+                           'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'})
+        self._log_dir = tempfile.TemporaryDirectory(prefix=f'qeelgs_bench_{self.name}_')
+        try:
+            self.start('node', _node_command() + self.node_args)
+            self._context = Context()
+            rclpy.init(args=[], context=self._context,
+                       signal_handler_options=SignalHandlerOptions.NO)
+            self.client = _Client(f'qeelgs_bench_{self.name}_{os.getpid()}',
+                                  context=self._context)
+        except BaseException:
+            self.__exit__(None, None, None)
+            raise
+        return self
+
+    def __exit__(self, *exc_info):
+        import rclpy
+        if self.client is not None:
+            self.client.close()
+        if self._context is not None:
+            rclpy.try_shutdown(context=self._context)
+        self.exit_codes = {name: _stop(process) for name, process in self._processes.items()}
+        for log in self._logs:
+            log.close()
+        self._log_dir.cleanup()
+        for key, value in self._saved.items():
+            if value is None:
+                os.environ.pop(key, None)
+            else:
+                os.environ[key] = value
+        return False
 
 
 # -- the bare service (run in its own process) ----------------------------------------------
@@ -359,43 +430,14 @@ def run(quick=False):
     levels = (1, 4) if quick else (1, 4, 8)
     duration = 1.5 if quick else 4.0
     horizon = 1.0 if quick else 3.0
-    domain = _domain_id()
-    env = _env(domain)
-    names = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')
-    saved = {key: os.environ.get(key) for key in names}
-    os.environ.update({'ROS_DOMAIN_ID': domain, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'})
-    logs = tempfile.TemporaryDirectory(prefix='qeelgs_bench_node_')
-    node_log = open(os.path.join(logs.name, 'node.log'), 'wb')
-    bare_log = open(os.path.join(logs.name, 'bare.log'), 'wb')
-    node = _start(_node_command(), env, node_log)
-    bare = _start([sys.executable, os.path.abspath(__file__), '--bare-server'], env, bare_log)
-
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.signals import SignalHandlerOptions
-    context = Context()
-    rclpy.init(args=[], context=context, signal_handler_options=SignalHandlerOptions.NO)
-    client = None
-    try:
-        client = _Client(f'qeelgs_bench_{os.getpid()}', context=context)
-        latency = _latency(client, reps, calls)
+    with _Session('node') as session:
+        session.start('bare', [sys.executable, os.path.abspath(__file__), '--bare-server'])
+        latency = _latency(session.client, reps, calls)
         servers = (('node', NODE),) if quick else (('node', NODE), ('bare', BARE))
-        throughput = [_throughput_row(server, f'{prefix}/{SERVICE}', k, duration, env)
+        throughput = [_throughput_row(server, f'{prefix}/{SERVICE}', k, duration, session.env)
                       for server, prefix in servers for k in levels]
-        jitter = _jitter(client, horizon)
-    finally:
-        if client is not None:
-            client.close()
-        rclpy.try_shutdown(context=context)
-        codes = {'node': _stop(node), 'bare': _stop(bare)}
-        node_log.close()
-        bare_log.close()
-        logs.cleanup()
-        for key, value in saved.items():
-            if value is None:
-                os.environ.pop(key, None)
-            else:
-                os.environ[key] = value
+        jitter = _jitter(session.client, horizon)
+    codes, domain = session.exit_codes, session.domain
 
     ratio = latency['ratio_p50']['median']
     four = next((r['requests_per_s'] for r in throughput
@@ -455,10 +497,13 @@ def run(quick=False):
 
 # -- lateness section: command-stream lateness against a bare rclpy timer -------------------
 #
-# ``python bench/bench_node.py --lateness [--quick]``.  The node streams an ExecutePlan goal
-# at 100 Hz and at 1 kHz while a bare rclpy timer (its own process, a SingleThreadedExecutor)
-# publishes the same Float64MultiArray at the same rate in the same time window, idle and
-# with 8 query client processes calling ~/compute_min_energy back to back.  The lateness of
+# ``python bench/bench_node.py --lateness [--quick] [--clients 0,8,16] [--rates 100]``.  The
+# node streams an ExecutePlan goal at 100 Hz and at 1 kHz while a bare rclpy timer publishes
+# the same Float64MultiArray at the same rate in the same time window, idle and with 8 query
+# client processes calling ~/compute_min_energy back to back.  The bare timer is a plain rclpy node
+# in a process of its own (no services, no other callbacks) whose timer callback publishes
+# one message, spun by a SingleThreadedExecutor: what rclpy itself gives on this machine at
+# that moment; the query clients load the machine for both streams alike.  The lateness of
 # command k is its DDS source timestamp minus its due time: the node's planned start (the
 # header.stamp of its ~/joint_trajectory, so the node runs with `joints` set) plus k dt, k
 # found from the command's value (the plan's rows are distinct; the feedback can drop
@@ -466,7 +511,10 @@ def run(quick=False):
 # period each tick serves (rcl skips the periods a late timer missed; the tick publishes
 # that index).  The node's deadline rule is applied to both streams alike: a step whose
 # command did not come, or came later than half a step, is skipped; p50/p99/max are over
-# the commands on time, and the skipped steps of both are reported.
+# the commands on time, and the skipped steps of both are reported, with the p50 and p99
+# over every step (a skipped step counting as later than any sent: infinite once more than
+# 1 % are skipped).  The full run repeats every case three times, the cases in turn; the
+# ratios are summarized by median and min-max over the repetitions.
 
 #: Target: p99 lateness of the node's stream at most this many times the bare timer's.
 TARGET_LATENESS_RATIO = 1.2
@@ -524,8 +572,14 @@ def _lateness_figures(lateness_s, steps, tolerance):
     later than ``tolerance`` (the node skips those; the bare timer sends them
     late); p50/p99/max are over the commands on time.
     """
+    import numpy as np
     on_time = [late for late in lateness_s if late <= tolerance]
     figures = _percentiles(on_time) if on_time else {}
+    # Every step, a skipped one counting as later than any sent: the percentiles of the
+    # stream's per-step lateness, exact while they fall on a step that was sent.
+    every = np.array(on_time + [math.inf] * (steps - len(on_time)))
+    for name, q in (('p50', 50), ('p99', 99)):
+        figures[f'{name}_every_step'] = float(np.percentile(every, q, method='inverted_cdf'))
     figures.update(skipped=steps - len(on_time), sent_late=len(lateness_s) - len(on_time),
                    steps=steps)
     return figures
@@ -610,83 +664,97 @@ def _lateness_case(client, dt, horizon, load, env):
     node = _lateness_figures(node_late, steps, dt / 2)
     bare = _lateness_figures(timer_late, steps, dt / 2)
     ratio = node['p99'] / bare['p99'] if node.get('p99') and bare.get('p99') else float('nan')
+    every = (node['p99_every_step'] / bare['p99_every_step']
+             if math.isfinite(bare['p99_every_step']) else float('nan'))
     return {'rate_hz': 1.0 / dt, 'clients': load, 'node_lateness_s': node,
-            'bare_timer_lateness_s': bare, 'ratio_p99': ratio}
+            'bare_timer_lateness_s': bare, 'ratio_p99': ratio, 'ratio_p99_every_step': every}
 
 
-def run_lateness(quick=False):
+def _lateness_attempts(client, dt, horizon, load, env, attempts=3):
+    """:func:`_lateness_case`, again when the goal's answer is lost (rclpy's ActionClient)."""
+    for attempt in range(attempts):
+        try:
+            return _lateness_case(client, dt, horizon, load, env)
+        except TimeoutError:
+            if attempt == attempts - 1:
+                raise
+
+
+def _lateness_summary(cases, key):
+    """Median, min and max over the repetitions of ``key(case)`` (NaN when none is finite)."""
+    values = [key(case) for case in cases]
+    finite = [value for value in values if math.isfinite(value)]
+    if not finite:
+        return {'median': float('nan'), 'min': float('nan'), 'max': float('nan'),
+                'samples': values}
+    summary = common.summarize(finite)
+    summary['samples'] = values
+    return summary
+
+
+def run_lateness(quick=False, loads=(0, LATENESS_LOAD), rates=LATENESS_RATES):
     """
     Run the lateness section; return a JSON-able record.
 
     Parameters
     ----------
     quick : bool
-        Shorter streams (0.5 s instead of 2 s).
+        One repetition of 0.5 s streams instead of three of 2 s.
+    loads : tuple of int
+        Numbers of query client processes, one case each per rate.
+    rates : tuple of float
+        Command rates [Hz].
 
     Returns
     -------
     dict
-        ``cases`` (rate x load), ``targets``, ``rows``, ``summary``, ``environment``.
+        ``cases`` (rate x load, each with its repetitions), ``targets``, ``rows``,
+        ``summary``, ``environment``.
 
     """
-    horizon = 0.5 if quick else 2.0
-    domain = _domain_id()
-    env = _env(domain)
-    names = ('ROS_DOMAIN_ID', 'ROS_AUTOMATIC_DISCOVERY_RANGE')
-    saved = {key: os.environ.get(key) for key in names}
-    os.environ.update({'ROS_DOMAIN_ID': domain, 'ROS_AUTOMATIC_DISCOVERY_RANGE': 'LOCALHOST'})
-    logs = tempfile.TemporaryDirectory(prefix='qeelgs_bench_lateness_')
-    node_log = open(os.path.join(logs.name, 'node.log'), 'wb')
-    node = _start(_node_command() + ['-p', 'joints:=[u]'], env, node_log)
-
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.signals import SignalHandlerOptions
-    context = Context()
-    rclpy.init(args=[], context=context, signal_handler_options=SignalHandlerOptions.NO)
-    client = None
-    cases = []
-    try:
-        client = _Client(f'qeelgs_bench_lateness_{os.getpid()}', context=context)
-        client.service(f'{NODE}/{SERVICE}')
-        for rate in LATENESS_RATES:
-            for load in (0, LATENESS_LOAD):
-                cases.append(_lateness_case(client, 1.0 / rate, horizon, load, env))
-    finally:
-        if client is not None:
-            client.close()
-        rclpy.try_shutdown(context=context)
-        code = _stop(node)
-        node_log.close()
-        logs.cleanup()
-        for key, value in saved.items():
-            if value is None:
-                os.environ.pop(key, None)
-            else:
-                os.environ[key] = value
-    rows, targets = [], []
-    for case in cases:
-        label = f"{case['rate_hz']:g} Hz, {case['clients']} query clients"
+    horizon, reps = (0.5, 1) if quick else (2.0, 3)
+    runs = {(rate, load): [] for rate in rates for load in loads}
+    with _Session('lateness', ['-p', 'joints:=[u]']) as session:
+        session.client.service(f'{NODE}/{SERVICE}')
+        for _ in range(reps):  # the cases in turn, so that each sees the machine alike
+            for rate, load in runs:
+                runs[rate, load].append(_lateness_attempts(session.client, 1.0 / rate,
+                                                           horizon, load, session.env))
+    code, domain = session.exit_codes['node'], session.domain
+    rows, targets, cases = [], [], []
+    basis = (f'median of {reps} stream(s) of {horizon:g} s of each, at once'
+             if reps > 1 else f'one stream of {horizon:g} s of each, at once')
+    for (rate, load), repetitions in runs.items():
+        case = {'rate_hz': rate, 'clients': load, 'repetitions': repetitions,
+                'ratio_p99': _lateness_summary(repetitions, lambda c: c['ratio_p99']),
+                'ratio_p99_every_step': _lateness_summary(
+                    repetitions, lambda c: c['ratio_p99_every_step'])}
+        cases.append(case)
+        label = f'{rate:g} Hz, {load} query clients'
         for source in ('node', 'bare_timer'):
-            figures = case[f'{source}_lateness_s']
+            def median(name, scale=1e3):
+                return _lateness_summary(repetitions, lambda c: c[f'{source}_lateness_s'].get(
+                    name, float('nan')) * scale)['median']
             rows.append({'measure': f'{label}, {source.replace("_", " ")}',
-                         'p50_ms': figures.get('p50', float('nan')) * 1e3,
-                         'p99_ms': figures.get('p99', float('nan')) * 1e3,
-                         'max_ms': figures.get('max', float('nan')) * 1e3,
-                         'skipped': figures['skipped'], 'sent_late': figures['sent_late']})
+                         'p50_ms': median('p50'), 'p99_ms': median('p99'),
+                         'max_ms': median('max'), 'p99_every_step_ms': median('p99_every_step'),
+                         'skipped': median('skipped', 1), 'sent_late': median('sent_late', 1),
+                         'steps': repetitions[0]['node_lateness_s']['steps']})
         targets.append(common.target(
-            f"lateness_p99_ratio_{case['rate_hz']:g}hz_{case['clients']}clients",
-            f'p99 command lateness, node / bare rclpy timer ({label})', case['ratio_p99'],
-            TARGET_LATENESS_RATIO, 'ratio', basis=f'one stream of {horizon:g} s each, at once'))
+            f'lateness_p99_ratio_{rate:g}hz_{load}clients',
+            f'p99 command lateness, node / bare rclpy timer ({label})',
+            case['ratio_p99']['median'], TARGET_LATENESS_RATIO, 'ratio', basis=basis))
     summary = '; '.join(
-        f"{c['rate_hz']:g} Hz, {c['clients']} clients: p99 lateness "
-        f"{c['node_lateness_s'].get('p99', float('nan')) * 1e3:.3f} ms (node, "
-        f"{c['node_lateness_s']['skipped']} skipped) vs "
-        f"{c['bare_timer_lateness_s'].get('p99', float('nan')) * 1e3:.3f} ms (timer, "
-        f"{c['bare_timer_lateness_s']['skipped']} skipped), "
-        f"ratio {c['ratio_p99']:.2f}" for c in cases) + f' (target <= {TARGET_LATENESS_RATIO})'
+        f"{c['rate_hz']:g} Hz, {c['clients']} clients: p99 ratio "
+        f"{c['ratio_p99']['median']:.2f} ({c['ratio_p99']['min']:.2f}-"
+        f"{c['ratio_p99']['max']:.2f}), skipped node "
+        f"{'/'.join(str(r['node_lateness_s']['skipped']) for r in c['repetitions'])} vs timer "
+        f"{'/'.join(str(r['bare_timer_lateness_s']['skipped']) for r in c['repetitions'])} of "
+        f"{c['repetitions'][0]['node_lateness_s']['steps']}" for c in cases)
+    summary += f' (target <= {TARGET_LATENESS_RATIO}; {basis})'
     return {'summary': summary, 'targets': targets, 'rows': rows, 'cases': cases,
-            'exit_code': code, 'ros_domain_id': domain, 'environment': common.environment()}
+            'horizon_s': horizon, 'repetitions': reps, 'exit_code': code,
+            'ros_domain_id': domain, 'environment': common.environment()}
 
 
 def main(argv=None):
@@ -699,7 +767,16 @@ def main(argv=None):
     if argv[:1] == ['--bare-timer']:
         return serve_timer(float(argv[1]), int(argv[2]))
     quick = '--quick' in argv
-    record = run_lateness(quick=quick) if '--lateness' in argv else run(quick=quick)
+    if '--lateness' in argv:
+        loads = (0, LATENESS_LOAD)
+        rates = LATENESS_RATES
+        if '--clients' in argv:
+            loads = tuple(int(n) for n in argv[argv.index('--clients') + 1].split(','))
+        if '--rates' in argv:
+            rates = tuple(float(n) for n in argv[argv.index('--rates') + 1].split(','))
+        record = run_lateness(quick=quick, loads=loads, rates=rates)
+    else:
+        record = run(quick=quick)
     print(record['summary'])
     for row in record['rows']:
         print('  ' + ', '.join(f'{k} {v:.4g}' if isinstance(v, float) else f'{k} {v}'

@@ -37,6 +37,10 @@ class StepCommands:
         self.sample_time = sample_time
         self.input_dim = input_dim
 
+    def ahead(self, k):
+        """Return ``(row, feedback fields)`` of step k when known before its time, else None."""
+        return None
+
 
 class PlanCommands(StepCommands):
     """
@@ -62,6 +66,10 @@ class PlanCommands(StepCommands):
     def step(self, k, now, send=True):
         """Return ``(row, feedback fields)`` of step k (None when not sent)."""
         return (self.commands[k], OPEN_LOOP_FEEDBACK) if send else (None, None)
+
+    def ahead(self, k):
+        """Return ``(row, feedback fields)`` of step k: the plan's row, known in advance."""
+        return self.commands[k], OPEN_LOOP_FEEDBACK
 
     def fill(self, result):
         """Set the result's clipping and shift figures."""

@@ -27,12 +27,12 @@ With ``joints`` each command is also a one-point JointTrajectory ("now").
 """
 
 import threading
+import time
 
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 import numpy as np
 from qeelgs_interfaces.action import ExecutePlan
 from rcl_interfaces.msg import SetParametersResult
-from rclpy.duration import Duration
 from rclpy.exceptions import ParameterException
 from rclpy.parameter import Parameter
 
@@ -42,7 +42,7 @@ from .execution_settings import clip_commands, execution_settings, terminal_shif
 from .goals import stop_outcome, STOP_OUTCOMES, terminate
 from .parameters import descriptor
 from .queries import INTERNAL_ERRORS
-from .spinning import GONE
+from .spinning import GONE, QUERY_LEAD
 from .state_estimate import StatePredictor
 from ..engine import ModelError
 from ..engine.model import request_sample_time
@@ -210,37 +210,47 @@ class ExecuteCallbacks:
         except (ModelError,) + INTERNAL_ERRORS as error:
             return self._abort(goal_handle, result, 'execute_plan', error)
         dt = source.sample_time
-        tolerance = Duration(nanoseconds=int(round(settings.tolerance(dt) * 1e9)))
+        tolerance = int(round(settings.tolerance(dt) * 1e9))
+        lead = int(round(min(QUERY_LEAD, 0.25 * dt) * 1e9))
         clock = self.get_clock()
         last = None
         skipped = 0
         refused = None
         try:
-            start = clock.now()
-            if isinstance(source, PlanCommands):
-                self._publish_plan(settings, source, start)
-            for k in range(source.steps + 1):
-                deadline = start + Duration(nanoseconds=int(round(k * dt * 1e9)))
-                if not self._wait_until(deadline, run):
-                    break
-                if k == source.steps:
-                    break  # the last row has been held until T
-                now = clock.now()
-                late = now - deadline > tolerance  # its time has passed: never sent late
-                row, fields = source.step(k, now.nanoseconds, send=not late)
-                if late:
-                    skipped += 1
-                    continue
-                command = conversions.command_msg(row)
-                self._command_pub.publish(command)
-                if settings.joints and source.point_per_step:
-                    self._joint_trajectory_pub.publish(conversions.joint_trajectory_msg(
-                        row.reshape(1, -1), settings.joints, settings.trajectory_field, 0.0))
-                last = row
-                result.steps_published += 1
-                goal_handle.publish_feedback(ExecutePlan.Feedback(
-                    step=k, time_from_start=k * dt, command=command.data,
-                    steps_skipped=skipped, **fields))
+            with self.deadline_gate.streaming() as gate:
+                start = clock.now()
+                if isinstance(source, PlanCommands):
+                    self._publish_plan(settings, source, start)
+                for k in range(source.steps + 1):
+                    deadline = start.nanoseconds + int(round(k * dt * 1e9))
+                    # An open-loop row is known before its time: its message is ready then.
+                    ahead = source.ahead(k) if k < source.steps else None
+                    message = None if ahead is None else conversions.command_msg(ahead[0])
+                    if not self._wait_until(deadline, run, gate, lead, tolerance):
+                        break
+                    if k == source.steps:
+                        break  # the last row has been held until T
+                    now = clock.now().nanoseconds
+                    late = now - deadline > tolerance  # its time has passed: never sent late
+                    row, fields = ahead if ahead is not None else source.step(
+                        k, now, send=not late)
+                    if late:
+                        gate.passed()
+                        skipped += 1
+                        continue
+                    if message is None:
+                        message = conversions.command_msg(row)
+                    self._command_pub.publish(message)
+                    gate.passed()
+                    if settings.joints and source.point_per_step:
+                        self._joint_trajectory_pub.publish(conversions.joint_trajectory_msg(
+                            row.reshape(1, -1), settings.joints, settings.trajectory_field,
+                            0.0))
+                    last = row
+                    result.steps_published += 1
+                    goal_handle.publish_feedback(ExecutePlan.Feedback(
+                        step=k, time_from_start=k * dt, command=message.data,
+                        steps_skipped=skipped, **fields))
         except ModelError as error:  # a feedback goal without a usable state
             refused = error
         except GONE as error:  # the context went down mid-step
@@ -305,27 +315,34 @@ class ExecuteCallbacks:
             return ''
         return settings.final_command
 
-    def _wait_until(self, deadline, run):
+    def _wait_until(self, deadline, run, gate, lead, hold):
         """
-        Wait until ``deadline`` on the node's clock; False when the goal must stop.
+        Wait until ``deadline`` [ns] on the node's clock; False when the goal must stop.
 
         With system time the wait is one timed wait on the goal's event (a cancel
-        or a preemption wakes it at once); with simulated time (``use_sim_time``)
-        the clock is polled every :data:`SIM_TIME_POLL` seconds.
+        or a preemption wakes it at once), and ``gate`` is closed from ``lead``
+        [ns] before the deadline to ``hold`` [ns] after it (:class:`DeadlineGate`);
+        with simulated time (``use_sim_time``) the clock is polled every
+        :data:`SIM_TIME_POLL` seconds.
         """
         clock = self.get_clock()
+        announced = False
         while True:
             if run.stop_reason is not None:
                 return False
             if not self.context.ok():
                 run.stop('shutdown')
                 return False
-            remaining = (deadline - clock.now()).nanoseconds * 1e-9
-            if remaining <= 0.0:
+            remaining = deadline - clock.now().nanoseconds
+            if remaining <= 0:
                 return True
             if clock.ros_time_is_active:
-                remaining = min(remaining, SIM_TIME_POLL)
-            run.wake.wait(remaining)
+                run.wake.wait(min(remaining * 1e-9, SIM_TIME_POLL))
+                continue
+            if not announced:
+                gate.expect(time.monotonic_ns() + remaining, lead, hold)
+                announced = True
+            run.wake.wait(remaining * 1e-9)
 
     def _finish(self, goal_handle, run, result, steps):
         published = result.steps_published

@@ -135,7 +135,7 @@ def run(make_node, args=None, program='qeelgs_node'):
         node.get_logger().info(f'{path}: lists mixing integers and doubles read as doubles')
     executor = MultiThreadedExecutor(num_threads=EXECUTOR_THREADS)
     executor.add_node(node)
-    queries = GroupExecutor(node, node.query_group)
+    queries = GroupExecutor(node, node.query_group, node.deadline_gate)
     spinner = Spinner(queries, node, 'qeelgs-queries', callback_group=node.query_group)
     try:
         _spin_until(executor, lambda: stop.is_set() or not node.context.ok(), math.inf)

@@ -47,7 +47,7 @@ from .goals import GoalSlot
 from .lifetime import LifetimeCallbacks
 from .parameters import INITIAL_STATE_PARAMETERS, ParameterCallbacks
 from .queries import QueryCallbacks, SCALAR_QUERIES
-from .spinning import Spinner, ThreadCallbackGroup
+from .spinning import DeadlineGate, Spinner, ThreadCallbackGroup
 from .state_estimate import STATE_BEST_EFFORT_QOS, STATE_QOS, StateCallbacks
 from .validate_action import ValidateCallbacks
 from ..engine import ModelError
@@ -111,6 +111,8 @@ class QeelgsNode(ParameterCallbacks, QueryCallbacks, GoalCheckCallbacks, Execute
         # Their group is served by a GroupExecutor of its own (a wait set of four entities,
         # the answer computed in the thread that waited for the request).
         self.query_group = ThreadCallbackGroup()
+        # Closed by the command stream around each deadline; the query thread waits at it.
+        self.deadline_gate = DeadlineGate()
         # Goal, cancel and result requests of the actions; the goals themselves run as
         # executor tasks outside any group, one at a time per action (GoalSlot).
         self._plan_group = MutuallyExclusiveCallbackGroup()

@@ -3,9 +3,14 @@ Spinning executors: in a background thread (:class:`Spinner`) or in this one (:f
 
 :class:`GroupExecutor` serves one callback group of a node whose other
 entities another executor serves (the node's services of the scalar queries).
+:class:`DeadlineGate` keeps such an executor's callbacks clear of the command
+stream's deadlines: the stream's thread then finds the GIL free when a
+command is due.
 """
 
+import sys
 import threading
+import time
 
 from rclpy.callback_groups import CallbackGroup
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
@@ -14,7 +19,16 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 #: What rclpy raises when an entity or the context is gone.
 GONE = (_rclpy.RCLError, _rclpy.InvalidHandle)
 
-__all__ = ['GONE', 'GroupExecutor', 'Spinner', 'ThreadCallbackGroup', 'spin']
+__all__ = ['DeadlineGate', 'GONE', 'GroupExecutor', 'QUERY_LEAD', 'Spinner',
+           'STREAM_SWITCH_INTERVAL', 'ThreadCallbackGroup', 'spin']
+
+#: Callbacks behind a :class:`DeadlineGate` do not start within this long [s] before a
+#: command is due (at most a quarter step): a cached query takes well under a millisecond,
+#: and a loaded machine may stop it for about as long again.
+QUERY_LEAD = 0.002
+#: GIL switch interval [s] while a command stream runs (CPython's default is 5 ms): a thread
+#: whose wait has ended takes the GIL from a computing thread within about this long.
+STREAM_SWITCH_INTERVAL = 0.0005
 
 
 class ThreadCallbackGroup(CallbackGroup):
@@ -46,6 +60,87 @@ class ThreadCallbackGroup(CallbackGroup):
         """End a callback (nothing to release)."""
 
 
+class DeadlineGate:
+    """
+    A gate a command stream closes around each deadline; other callbacks wait at it.
+
+    The stream announces each command (:meth:`expect`: due at a monotonic time,
+    the gate closed from ``lead`` before it) and reopens the gate once the
+    command is out (:meth:`passed`).  A thread that would start a callback
+    calls :meth:`wait_clear` first: inside the closed window it waits (without
+    the GIL) until the command is out, or ``hold`` after its due time (the
+    stream skips a command that late).  So no query is starting its computation
+    when a command is due, and the stream's thread gets the GIL at once.
+
+    While a stream runs (:meth:`streaming`) the process's GIL switch interval
+    is :data:`STREAM_SWITCH_INTERVAL`, for a callback already running at a
+    deadline (the previous interval is restored when the last stream ends).
+    """
+
+    _switch_lock = threading.Lock()
+    _streams = 0
+    _saved_interval = None
+
+    def __init__(self):
+        self._changed = threading.Condition()
+        self._due = None
+        self._lead = self._hold = 0
+
+    def expect(self, due_ns, lead_ns, hold_ns):
+        """Close the gate from ``lead_ns`` before ``due_ns`` (``time.monotonic_ns``)."""
+        with self._changed:
+            self._due, self._lead, self._hold = due_ns, lead_ns, hold_ns
+
+    def passed(self):
+        """Open the gate: the command is out (or skipped), or the stream has ended."""
+        with self._changed:
+            if self._due is not None:
+                self._due = None
+                self._changed.notify_all()
+
+    def wait_clear(self):
+        """Return when no command is due within the gate's lead (waiting if one is)."""
+        with self._changed:
+            while self._due is not None:
+                now = time.monotonic_ns()
+                if now < self._due - self._lead or now >= self._due + self._hold:
+                    return
+                self._changed.wait((self._due + self._hold - now) * 1e-9)
+
+    def streaming(self):
+        """Return a context manager for the duration of one stream (the switch interval)."""
+        return _Streaming(self)
+
+    @classmethod
+    def _enter_stream(cls):
+        with cls._switch_lock:
+            if cls._streams == 0:
+                cls._saved_interval = sys.getswitchinterval()
+                sys.setswitchinterval(min(cls._saved_interval, STREAM_SWITCH_INTERVAL))
+            cls._streams += 1
+
+    @classmethod
+    def _leave_stream(cls):
+        with cls._switch_lock:
+            cls._streams -= 1
+            if cls._streams == 0:
+                sys.setswitchinterval(cls._saved_interval)
+
+
+class _Streaming:
+    def __init__(self, gate):
+        self._gate = gate
+
+    def __enter__(self):
+        DeadlineGate._enter_stream()
+        return self._gate
+
+    def __exit__(self, *exc_info):
+        self._gate.passed()
+        DeadlineGate._leave_stream()
+        return False
+
+
 class GroupExecutor(SingleThreadedExecutor):
     """
     A SingleThreadedExecutor that waits on one callback group of one node only.
@@ -62,13 +157,16 @@ class GroupExecutor(SingleThreadedExecutor):
         The node (already added to its own executor, or about to be).
     group : rclpy.callback_groups.CallbackGroup
         The group this executor serves.
+    gate : DeadlineGate, optional
+        Each callback waits at it before it starts (none: callbacks start at once).
 
     """
 
-    def __init__(self, node, group):
+    def __init__(self, node, group, gate=None):
         super().__init__(context=node.context)
         self._node = node
         self._group = group
+        self._gate = gate
 
     def get_nodes(self):
         """Return the one node whose group this executor serves."""
@@ -77,6 +175,13 @@ class GroupExecutor(SingleThreadedExecutor):
     def can_execute(self, entity):
         """Whether ``entity`` belongs to the served group and is ready to run."""
         return entity.callback_group is self._group and super().can_execute(entity)
+
+    def wait_for_ready_callbacks(self, *args, **kwargs):
+        """Return the next ready callback, once the gate is clear (see :class:`DeadlineGate`)."""
+        ready = super().wait_for_ready_callbacks(*args, **kwargs)
+        if self._gate is not None:
+            self._gate.wait_clear()
+        return ready
 
 
 class Spinner:

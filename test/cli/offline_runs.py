@@ -1,4 +1,4 @@
-"""Running the offline ``qeelgs`` subcommands in-process: the shared helpers of these tests."""
+"""Running ``qeelgs`` in-process (offline subcommands and ``qeelgs query``): shared helpers."""
 
 import json
 import os

@@ -20,8 +20,8 @@ import sys
 import termios
 import time
 
+from offline_runs import run
 import pytest
-from qeelgs_ros.cli.main import main
 from qeelgs_ros.engine import Solver
 from qeelgs_ros.params import load_model
 from qeelgs_ros.validation import validate_quick
@@ -29,12 +29,6 @@ from support.ros_harness import PLANAR, ros_env, STARTUP_TIMEOUT
 
 pytestmark = pytest.mark.ros
 NODE_CONFIG = PLANAR  # the node of the conftest fixtures
-
-
-def run(capsys, *argv):
-    code = main(list(argv))
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def test_execute_prints_the_result_of_the_engine_plan(client, capsys):

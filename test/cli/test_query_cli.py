@@ -12,9 +12,9 @@ import os
 import subprocess
 import sys
 
+from offline_runs import run
 import pytest
 
-from qeelgs_ros.cli.main import main
 from qeelgs_ros.engine import Solver
 from qeelgs_ros.node import conversions
 from qeelgs_ros.params import load_model
@@ -22,12 +22,6 @@ from support.ros_harness import PLANAR, ros_env
 
 pytestmark = pytest.mark.ros
 NODE_CONFIG = PLANAR  # the node of the conftest fixtures
-
-
-def run(capsys, *argv):
-    code = main(list(argv))
-    out, err = capsys.readouterr()
-    return code, out, err
 
 
 def records(capsys, kind, *options):

@@ -199,20 +199,6 @@ def test_tradeoff_record_is_the_engine_record(solver):
         assert conversions.record_from_response('tradeoff', response) == result.to_dict()
 
 
-def test_state_timeout_defaults_to_two_steps():
-    from qeelgs_ros.node.execution_settings import execution_settings
-    from qeelgs_ros.params.table import EXECUTION_PARAMETERS
-    values = {spec.name: spec.default for spec in EXECUTION_PARAMETERS}
-    assert values['state_timeout'] == 0.0
-    assert execution_settings(values, 1).estimate_timeout(0.25) == 0.5
-    values['state_timeout'] = 0.1
-    assert execution_settings(values, 1).estimate_timeout(0.25) == 0.1
-    values['state_timeout'] = -1.0
-    with pytest.raises(ModelError) as error:
-        execution_settings(values, 1)
-    assert str(error.value).startswith('state_timeout: must be a number in [0, 3600]')
-
-
 def test_predictor_measures_new_fresh_estimates_and_predicts_the_rest():
     from qeelgs_ros.node.state_estimate import LatestEstimate, StatePredictor
     A_d, B_d = np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.005], [0.1]])

@@ -70,7 +70,7 @@ FIRST = fence_command(PLANAR)
 
 
 def fence_streams(trajectory, forward):
-    """The fence on each controller's topic; a cancelled fence ends with a one-point trajectory."""
+    """Return the fence of each controller's topic (a cancelled one: a one-point trajectory)."""
     return [Stream(trajectory, lambda msg: list(msg.points[0].velocities) == FIRST,
                    lambda msg: len(msg.points) == 1),
             command_stream(forward, FIRST)]

@@ -36,7 +36,8 @@ class Stream(NamedTuple):
 
 def fence_command(params_file):
     """Return the fence's first command (a list) on the model of ``params_file``."""
-    return list(Solver(load_model(params_file)).plan(p1=FENCE.p1, p0=FENCE.p0, horizon=FENCE.horizon).u[0])
+    plan = Solver(load_model(params_file)).plan(p1=FENCE.p1, p0=FENCE.p0, horizon=FENCE.horizon)
+    return list(plan.u[0])
 
 
 def command_stream(collector, first):
