@@ -681,15 +681,14 @@ def _lateness_attempts(client, dt, horizon, load, env, attempts=3):
 
 
 def _lateness_summary(cases, key):
-    """Median, min and max over the repetitions of ``key(case)`` (NaN when none is finite)."""
+    """Median, min and max over the repetitions of ``key(case)`` (infinite ones included)."""
     values = [key(case) for case in cases]
-    finite = [value for value in values if math.isfinite(value)]
-    if not finite:
+    numbers = sorted(value for value in values if not math.isnan(value))
+    if not numbers:
         return {'median': float('nan'), 'min': float('nan'), 'max': float('nan'),
                 'samples': values}
-    summary = common.summarize(finite)
-    summary['samples'] = values
-    return summary
+    return {'median': statistics.median(numbers), 'min': numbers[0], 'max': numbers[-1],
+            'samples': values}
 
 
 def run_lateness(quick=False, loads=(0, LATENESS_LOAD), rates=LATENESS_RATES):

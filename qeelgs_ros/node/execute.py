@@ -211,7 +211,10 @@ class ExecuteCallbacks:
             return self._abort(goal_handle, result, 'execute_plan', error)
         dt = source.sample_time
         tolerance = int(round(settings.tolerance(dt) * 1e9))
+        # The queries keep clear from the lead before a deadline until the command is out,
+        # for a step at most if the stream is stalled.
         lead = int(round(min(QUERY_LEAD, 0.25 * dt) * 1e9))
+        hold = min(tolerance, int(round(dt * 1e9)))
         clock = self.get_clock()
         last = None
         skipped = 0
@@ -226,7 +229,7 @@ class ExecuteCallbacks:
                     # An open-loop row is known before its time: its message is ready then.
                     ahead = source.ahead(k) if k < source.steps else None
                     message = None if ahead is None else conversions.command_msg(ahead[0])
-                    if not self._wait_until(deadline, run, gate, lead, tolerance):
+                    if not self._wait_until(deadline, run, gate, lead, hold):
                         break
                     if k == source.steps:
                         break  # the last row has been held until T

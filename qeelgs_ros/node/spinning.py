@@ -8,6 +8,7 @@ stream's deadlines: the stream's thread then finds the GIL free when a
 command is due.
 """
 
+import contextlib
 import sys
 import threading
 import time
@@ -77,10 +78,6 @@ class DeadlineGate:
     deadline (the previous interval is restored when the last stream ends).
     """
 
-    _switch_lock = threading.Lock()
-    _streams = 0
-    _saved_interval = None
-
     def __init__(self):
         self._changed = threading.Condition()
         self._due = None
@@ -107,38 +104,40 @@ class DeadlineGate:
                     return
                 self._changed.wait((self._due + self._hold - now) * 1e-9)
 
+    @contextlib.contextmanager
     def streaming(self):
-        """Return a context manager for the duration of one stream (the switch interval)."""
-        return _Streaming(self)
-
-    @classmethod
-    def _enter_stream(cls):
-        with cls._switch_lock:
-            if cls._streams == 0:
-                cls._saved_interval = sys.getswitchinterval()
-                sys.setswitchinterval(min(cls._saved_interval, STREAM_SWITCH_INTERVAL))
-            cls._streams += 1
-
-    @classmethod
-    def _leave_stream(cls):
-        with cls._switch_lock:
-            cls._streams -= 1
-            if cls._streams == 0:
-                sys.setswitchinterval(cls._saved_interval)
+        """Enclose one stream: the lower switch interval, and an open gate at its end."""
+        _SWITCH_INTERVAL.lower()
+        try:
+            yield self
+        finally:
+            self.passed()
+            _SWITCH_INTERVAL.restore()
 
 
-class _Streaming:
-    def __init__(self, gate):
-        self._gate = gate
+class _SwitchInterval:
+    """The process's GIL switch interval: lowered while any stream runs, then restored."""
 
-    def __enter__(self):
-        DeadlineGate._enter_stream()
-        return self._gate
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._streams = 0
+        self._saved = None
 
-    def __exit__(self, *exc_info):
-        self._gate.passed()
-        DeadlineGate._leave_stream()
-        return False
+    def lower(self):
+        with self._lock:
+            if self._streams == 0:
+                self._saved = sys.getswitchinterval()
+                sys.setswitchinterval(min(self._saved, STREAM_SWITCH_INTERVAL))
+            self._streams += 1
+
+    def restore(self):
+        with self._lock:
+            self._streams -= 1
+            if self._streams == 0:
+                sys.setswitchinterval(self._saved)
+
+
+_SWITCH_INTERVAL = _SwitchInterval()
 
 
 class GroupExecutor(SingleThreadedExecutor):
