@@ -242,6 +242,14 @@ class _Client:
             time.sleep(0.01)
         return client
 
+    def destroy(self, action, subscriptions):
+        """Destroy an action client and subscriptions in the spinning thread (not mid-wait)."""
+        def destroy():
+            action.destroy()
+            for subscription in subscriptions:
+                self.node.destroy_subscription(subscription)
+        _wait(self.executor.create_task(destroy))
+
     def close(self):
         self.spinner.stop()
         self.executor.shutdown()
@@ -400,8 +408,7 @@ def _jitter(client, horizon):
         while len(stamps) < steps and time.monotonic() < deadline:
             time.sleep(0.01)
     finally:
-        action.destroy()
-        client.node.destroy_subscription(subscription)
+        client.destroy(action, [subscription])
     out = {'dt_s': JITTER_DT, 'steps': steps, 'received': len(stamps)}
     for index, label in ((0, 'source'), (1, 'received')):
         times = [s[index] * 1e-9 for s in stamps]
@@ -646,9 +653,7 @@ def _lateness_case(client, dt, horizon, load, env):
                 time.monotonic() < deadline):
             time.sleep(0.01)
     finally:
-        action.destroy()
-        for subscription in subscriptions:
-            client.node.destroy_subscription(subscription)
+        client.destroy(action, subscriptions)
         for process in [timer] + loaders:
             if process.poll() is None:
                 process.kill()

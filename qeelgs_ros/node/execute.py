@@ -221,9 +221,11 @@ class ExecuteCallbacks:
         refused = None
         try:
             with self.deadline_gate.streaming() as gate:
+                # Built before the start (a long plan takes a while): step 0 is due then.
+                plan_messages = (self._plan_messages(settings, source)
+                                 if isinstance(source, PlanCommands) else [])
                 start = clock.now()
-                if isinstance(source, PlanCommands):
-                    self._publish_plan(settings, source, start)
+                self._publish_plan(plan_messages, start)
                 for k in range(source.steps + 1):
                     deadline = start.nanoseconds + int(round(k * dt * 1e9))
                     # An open-loop row is known before its time: its message is ready then.
@@ -274,15 +276,23 @@ class ExecuteCallbacks:
             early=run.stop_reason is not None or source.point_per_step)
         return self._finish(goal_handle, run, result, source.steps)
 
-    def _publish_plan(self, settings, source, start):
-        """Publish an open-loop plan on ~/control_trajectory and ~/joint_trajectory (if set)."""
+    def _plan_messages(self, settings, source):
+        """Return ``[(publisher, message)]`` of an open-loop plan: its trajectory messages."""
+        messages = []
         if self.publish_on_execute:
-            self._trajectory_pub.publish(self.trajectory_msg(source.plan))
+            messages.append((self._trajectory_pub, self.trajectory_msg(source.plan)))
         if settings.joints:
-            self._joint_trajectory_pub.publish(conversions.joint_trajectory_msg(
+            messages.append((self._joint_trajectory_pub, conversions.joint_trajectory_msg(
                 source.commands, settings.joints, settings.trajectory_field,
-                source.sample_time, stamp=start.to_msg(),
-                final_row=self._final_row(settings, source.commands[-1])))
+                source.sample_time, final_row=self._final_row(settings, source.commands[-1]))))
+        return messages
+
+    def _publish_plan(self, messages, start):
+        """Publish the plan's messages; the JointTrajectory stamped with the planned ``start``."""
+        for publisher, message in messages:
+            if publisher is self._joint_trajectory_pub:
+                message.header.stamp = start.to_msg()
+            publisher.publish(message)
 
     @staticmethod
     def _final_row(settings, last):

@@ -10,6 +10,7 @@ a goal's result can be sent), and the heavy imports come after the handlers,
 so a signal during start-up is no KeyboardInterrupt either.
 """
 
+import gc
 import math
 import signal
 import sys
@@ -133,6 +134,10 @@ def run(make_node, args=None, program='qeelgs_node'):
         return 2
     for path in uniform:
         node.get_logger().info(f'{path}: lists mixing integers and doubles read as doubles')
+    # The start-up objects (modules, the model) in the permanent generation: a full
+    # collection during a stream does not walk them (one took 30 ms under load); reference
+    # counting still frees them.
+    gc.freeze()
     executor = MultiThreadedExecutor(num_threads=EXECUTOR_THREADS)
     executor.add_node(node)
     queries = GroupExecutor(node, node.query_group, node.deadline_gate)
