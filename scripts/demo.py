@@ -161,10 +161,13 @@ class Client:
             if time.monotonic() > deadline:
                 raise TimeoutError(f'/qeelgs/{name} is not available')
             time.sleep(0.02)
-        response = client.call(request, timeout_sec=TIMEOUT)
-        if response is None:
-            raise TimeoutError(f'no answer from /qeelgs/{name}')
-        return response
+        # A request sent before the server's reply writer has matched this client gets
+        # no answer; the queries are idempotent, so ask again with a longer wait.
+        for timeout in (TIMEOUT / 3, TIMEOUT, 2 * TIMEOUT):
+            response = client.call(request, timeout_sec=timeout)
+            if response is not None:
+                return response
+        raise TimeoutError(f'no answer from /qeelgs/{name}')
 
     def in_spin_thread(self, function, *args, **kwargs):
         """
