@@ -16,7 +16,7 @@ import numpy as np
 import scipy.linalg
 
 from .errors import ModelError, NumericalLimitError
-from .gramians import Factor
+from .factors import Factor
 from .inputs import numbers
 # noise_factor is re-exported: callers import it from this module too.
 from .noise import (factor_rank_floor, noise_factor, range_excess, range_refusal,

@@ -16,7 +16,8 @@ import math
 import numpy as np
 import scipy.linalg
 
-from .gramians import Factor, gramian_factors, psd_factor
+from .factors import Factor, psd_factor
+from .gramians import gramian_factors
 
 _EPS = float(np.finfo(float).eps)
 

@@ -17,7 +17,7 @@ import numpy as np
 import scipy.linalg
 
 from .errors import ModelError, NumericalLimitError
-from .gramians import Factor
+from .factors import Factor
 
 __all__ = ['CANCELLATION_FLOOR', 'factor_rank_floor', 'noise_cut', 'noise_factor',
            'NOISE_RANK_RTOL', 'range_excess', 'range_refusal', 'resolved_triangle', 'whitening']

@@ -11,32 +11,26 @@ import dataclasses
 import math
 from typing import Optional
 
-import numpy as np
-
 # GramianCache and its records are re-exported: callers import them from this module too.
 from .cache import (GramianCache, HorizonGramians, MAX_NORM_HORIZON,  # noqa: F401
                     SampledGramians)
-from .control import ContinuousControl, zoh_sequence
+from .control import ContinuousControl
 from .equality import gap_error, min_energy, Probability, quantile_gap, quantile_reach, resolve
 from .errors import ModelError, NumericalLimitError
 from .feedback_memo import array_key, Memo
 from .inputs import as_count, as_scalar, is_empty
 from .model import (MAX_STEPS, Model, request_direction, request_horizon, request_sample_time,
                     steps_for)
-from .results import EnergyResult, PlanResult, ProbabilityResult, SnrResult
+from .plans import MAX_PLAN_VALUES, mode_and_target, MODES, sampled_plan
+from .results import EnergyResult, ProbabilityResult, SnrResult
 from .schedule import same_gramians, ScheduleFeedbackError
-from .schedule_control import sampled_zoh_sequence, schedule_control
+from .schedule_control import schedule_control
 from .schedule_gramians import ScheduleGramians
 from .terminal import ACCURACY_RTOL, terminal_statistics
-from .threads import blas_threads_for
 
 __all__ = ['ACCURACY_RTOL', 'DEFAULT_MAX_PLAN_STEPS', 'GramianCache', 'MAX_PLAN_VALUES',
            'MODES', 'Solver', 'solver_for']
 
-#: Largest number of values (steps x inputs) a plan may hold (80 MB of doubles).
-MAX_PLAN_VALUES = 10_000_000
-#: Plan modes: the energy metric the ZOH sequence minimizes.
-MODES = ('zoh', 'discrete')
 #: Default of the largest number of steps a plan may have (the node's ``max_plan_steps``).
 DEFAULT_MAX_PLAN_STEPS = 1_000_000
 #: Closed-loop answers (each with its policy table) a solver keeps.
@@ -332,7 +326,7 @@ class Solver:
             For a schedule of several segments (the closed loop takes one plant).
 
         """
-        mode, target = _mode_and_target(mode, p1, q1)
+        mode, target = mode_and_target(mode, p1, q1)
         self._check_closed_loop()
         from .feedback_policy import command_limits  # on use, as closed_loop below
         max_command = command_limits(max_command, self.model.input_dim)
@@ -424,7 +418,7 @@ class Solver:
             When the plan's estimated relative error exceeds :data:`ACCURACY_RTOL`.
 
         """
-        mode, target = _mode_and_target(mode, p1, q1)
+        mode, target = mode_and_target(mode, p1, q1)
         dt = request_sample_time(self.model, sample_time)
         if dt is None:
             raise ModelError('sample_time', 'no sample time is configured; give one')
@@ -435,62 +429,7 @@ class Solver:
                              f'values, more than the limit of {MAX_PLAN_VALUES}')
         sampled = self._sampled(terminal.horizon, dt, field=field)
         base, z0_error = self._baseline(terminal, p0, q0)
-        gap = quantile_gap(base, target)
-        shift = gap * math.sqrt(terminal.variance)
-        factor = sampled.W_zoh_factor if mode == 'zoh' else sampled.W_discrete_factor
-        ratio = terminal.sampled_ratio(factor, mode, dt)
-        error = None
-        if gap == 0.0:
-            u, energy, realized = np.zeros((sampled.steps, self.model.input_dim)), 0.0, 0.0
-            error = 0.0
-        elif ratio.r2 is None:
-            raise NumericalLimitError('w', f'{ratio.reason}: the plan is refused',
-                                      ratio.estimate)
-        elif ratio.r2 == 0.0:
-            raise ModelError('w', f'direction w is not reachable with sample time {dt!r} '
-                             f'(u^T W u = {ratio.form:.3g} for u = w / |w| is not resolved from '
-                             'zero)')
-        else:
-            error = ratio.rel_error + 2.0 * gap_error(base, target, gap, z0_error) / abs(gap)
-            with blas_threads_for(self.model.state_dim):
-                u, energy, realized = self._sequence(sampled, terminal.unit, shift, ratio.form,
-                                                     mode)
-        e_min = min_energy(gap, 0.0 if ratio.r2 is None else ratio.r2)
-        return PlanResult(mode=mode, sample_time=dt, steps=sampled.steps, input_dim=u.shape[1],
-                          u=u, energy=energy, e_min=e_min, rel_error_estimate=error,
-                          shift=realized * terminal.norm, target_shift=shift * terminal.norm,
-                          p0=base.p, q0=base.q, p1=target.p, q1=target.q, r2=terminal.r2,
-                          horizon=terminal.horizon, w=terminal.w.tolist(),
-                          threshold=self.model.threshold)
-
-    def _sequence(self, sampled, unit, shift, form, mode):
-        """Return ``(u, energy, realized shift)`` of the optimal sequence on the sampled chain."""
-        segments = self.model.schedule.segments
-        # A given R is exact: its energy is summed without the rounding of a factor.
-        exact = [segment.R if mode == 'zoh' and segment.R is not None and (
-            np.linalg.cond(segment.R) > 1e3) else None for segment in segments]
-        if len(sampled.items) > 1:
-            return sampled_zoh_sequence(sampled, unit, shift, form, mode, exact_weights=exact)
-        item = sampled.items[0]
-        chain = item.gramians.chain
-        if mode == 'zoh':
-            gain = item.gramians.gain_zoh
-            root = item.effort.weight_root * math.sqrt(chain.sample_time)
-        else:
-            gain, root = item.gramians.chain_effort.gain, item.gramians.chain_effort.weight_root
-        return zoh_sequence(chain.A_d, chain.B_d, gain, root, unit, shift, form, sampled.steps,
-                            weight=exact[item.segment], weight_scale=chain.sample_time)
-
-
-def _mode_and_target(mode, p1, q1):
-    """Return the checked metric (empty: 'zoh') and the target Probability of a query."""
-    mode = mode or 'zoh'
-    if mode not in MODES:
-        raise ModelError('mode', f'must be one of {", ".join(MODES)}, got {mode!r}')
-    target = resolve('p1', p1, q1)
-    if target is None:
-        raise ModelError('p1', 'give the target probability p1 or its complement q1')
-    return mode, target
+        return sampled_plan(self.model, terminal, sampled, dt, base, z0_error, target, mode)
 
 
 def solver_for(model: Model, previous: Optional[Solver] = None, max_plan_steps=None):

@@ -11,7 +11,8 @@ its product, ``numpy.linalg.norm``, ``np.triu``), to the last bit.
 import numpy as np
 import pytest
 from qeelgs_ros.engine import gramians
-from qeelgs_ros.engine.gramians import _doubled, _join, _norm, _Transition, Factor
+from qeelgs_ros.engine.factors import _join, _norm, _Transition, Factor
+from qeelgs_ros.engine.gramians import _doubled
 import scipy.linalg
 
 
