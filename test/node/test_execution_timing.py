@@ -42,9 +42,7 @@ def test_a_closed_gate_holds_callbacks_until_the_command_is_out():
 def test_a_closed_gate_opens_by_itself_after_the_hold():
     gate = DeadlineGate()
     gate.expect(time.monotonic_ns(), SECOND, SECOND // 10)  # the stream never says passed
-    start = time.monotonic()
     assert waiter(gate).wait(TIMEOUT)
-    assert time.monotonic() - start < TIMEOUT
     gate.expect(time.monotonic_ns() - SECOND, SECOND, SECOND // 2)  # past the hold already
     assert waiter(gate).wait(TIMEOUT)
 
